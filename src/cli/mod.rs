@@ -1,0 +1,103 @@
+//! Command line: a clap derive [`Command`] enum with one file per subcommand.
+//!
+//! Exit codes (PRODUCT.md): 0 on success, 2 on bad input (one line on stderr naming the file and
+//! the problem), 1 on internal failure. A subcommand marks an error as bad input by wrapping it
+//! with [`bad_input`]; everything else is an internal failure.
+
+pub mod inspect;
+pub mod simulate;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// reefmap: camera trajectory and 3D reef model from an underwater camera rig.
+#[derive(Debug, Parser)]
+#[command(name = "reefmap", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Write a synthetic reef dive with exact ground truth (EuRoC/ASL folder).
+    Simulate(simulate::Args),
+    /// Tell what a recording holds: streams, counts, rates, image sizes and encodings, gaps.
+    Inspect(inspect::Args),
+}
+
+/// An error caused by the user's input: exit code 2, one line naming the file and the problem.
+#[derive(Debug)]
+pub struct BadInput {
+    pub path: Option<PathBuf>,
+    pub message: String,
+}
+
+impl fmt::Display for BadInput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.path {
+            Some(path) => write!(f, "{}: {}", path.display(), self.message),
+            None => write!(f, "{}", self.message),
+        }
+    }
+}
+
+impl std::error::Error for BadInput {}
+
+/// Wrap `error` as bad input about `path` (exit code 2).
+pub fn bad_input(path: impl AsRef<Path>, error: impl fmt::Display) -> anyhow::Error {
+    anyhow::Error::new(BadInput {
+        path: Some(path.as_ref().to_path_buf()),
+        message: one_line(&error.to_string()),
+    })
+}
+
+/// Bad input that concerns no single file (a flag value, say).
+pub fn bad_argument(error: impl fmt::Display) -> anyhow::Error {
+    anyhow::Error::new(BadInput {
+        path: None,
+        message: one_line(&error.to_string()),
+    })
+}
+
+fn one_line(text: &str) -> String {
+    text.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// Parse the arguments and run the command.
+///
+/// # Errors
+/// Whatever the subcommand returns; [`BadInput`] in the chain means exit code 2.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match &cli.command {
+        Command::Simulate(args) => args.run(),
+        Command::Inspect(args) => args.run(),
+    }
+}
+
+/// Parse `std::env::args`, run, and map the outcome to the exit code of PRODUCT.md.
+pub fn main_exit_code() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) => {
+            let code = if err.use_stderr() { 2 } else { 0 };
+            let _ = err.print();
+            return ExitCode::from(code);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            if let Some(bad) = err.chain().find_map(|e| e.downcast_ref::<BadInput>()) {
+                eprintln!("error: {bad}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("error: {}", one_line(&format!("{err:#}")));
+                ExitCode::from(1)
+            }
+        }
+    }
+}

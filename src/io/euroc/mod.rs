@@ -1,0 +1,3 @@
+//! EuRoC/ASL folders (placeholder, filled in by the EuRoC work).
+
+pub mod writer;

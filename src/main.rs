@@ -1,0 +1,7 @@
+//! The `reefmap` binary: a thin shell over [`reefmap::cli::run`].
+
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    reefmap::cli::main_exit_code()
+}

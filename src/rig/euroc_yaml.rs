@@ -1,0 +1,1 @@
+//! Importer for EuRoC/ASL `sensor.yaml` files (placeholder, filled in by the EuRoC work).
