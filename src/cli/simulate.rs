@@ -1,11 +1,101 @@
-//! `reefmap simulate` (placeholder).
+//! `reefmap simulate --rig RIG --out DIR [--seconds S] [--fps F] [--seed N] [--water clear|turbid]`:
+//! write a synthetic dive with exact ground truth as an EuRoC/ASL folder.
 
-/// Write a synthetic reef dive.
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+use super::{bad_argument, bad_input};
+use crate::rig::rigfile::{Rig, RigError};
+use crate::sim::{SimError, SimParams, WaterKind, simulate};
+
+/// Write a synthetic reef dive with ground truth (EuRoC/ASL folder, groundtruth.tum,
+/// groundtruth_cam0.tum, truth/seabed.ply).
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// A shipped rig (aquasensor-v1, aquasensor-v2, euroc, rov-mono) or a rig .toml file.
+    #[arg(long, default_value = "aquasensor-v1")]
+    pub rig: String,
+    /// Output folder (created; what an earlier run left there is replaced at the end).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Dive length in seconds.
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Frame rate (default: the rig's camera rate).
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Water preset.
+    #[arg(long, value_enum, default_value_t = WaterKind::Clear)]
+    pub water: WaterKind,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Print one JSON object with what was written and the timings.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Map a rig loading error to bad input about the right file.
+pub fn rig_error(rig: &str, err: RigError) -> anyhow::Error {
+    match err {
+        RigError::Calib { path, source } => bad_input(path, source),
+        other => bad_input(rig, other),
+    }
+}
 
 impl Args {
     pub fn run(&self) -> anyhow::Result<()> {
-        anyhow::bail!("simulate is not built yet")
+        let rig = Rig::load(&self.rig).map_err(|e| rig_error(&self.rig, e))?;
+        let params = SimParams {
+            seconds: self.seconds,
+            fps: self.fps,
+            seed: self.seed,
+            water: self.water,
+            ..SimParams::default()
+        };
+        let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
+        let bar = indicatif::ProgressBar::hidden();
+        if show {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "rendering {bar:40} {pos}/{len} frames, {eta} left",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+        }
+        let progress = |done: usize, total: usize| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        };
+        let report = match simulate(&rig, &params, &self.out, &progress) {
+            Ok(r) => r,
+            Err(e @ SimError::BadParameter { .. }) => return Err(bad_argument(e)),
+            Err(e) => return Err(anyhow::Error::new(e)).context("simulate"),
+        };
+        bar.finish_and_clear();
+        if self.json {
+            println!("{}", serde_json::to_string(&report)?);
+        } else if !self.quiet {
+            let d = &report.dive;
+            println!(
+                "wrote {}: {} frames x {} cameras ({}x{}), {} inertial samples, {:.2} m of path; rendered in {:.1} s ({:.1} s in all)",
+                self.out.display(),
+                d.frames,
+                d.cameras,
+                d.width,
+                d.height,
+                d.imu_samples,
+                d.path_length_m,
+                report.render_s,
+                report.wall_s
+            );
+        }
+        Ok(())
     }
 }

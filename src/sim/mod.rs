@@ -1,1 +1,546 @@
-//! The seeded synthetic reef dive (placeholder).
+//! The simulator: a seeded synthetic reef dive with exact ground truth (PRODUCT.md section 10).
+//!
+//! A reef surface with texture ([`reef`]), a rig moving with smooth 6-DOF diver motion
+//! ([`motion`]), underwater image formation per colour channel with lens distortion, marine snow,
+//! fish and sensor noise ([`render`], [`fauna`]), and IMU samples with noise and bias ([`imu`]).
+//! [`simulate`] writes the dive as an EuRoC/ASL folder plus `groundtruth.tum` (body frame),
+//! `groundtruth_cam0.tum`, `truth/seabed.ply` (the true surface), `calib.yaml` (the rig's
+//! calibration, which the renderer used as truth) and `sim.json` (the parameters).
+//!
+//! Determinism: every random draw comes from a ChaCha8 stream seeded from `(seed, purpose)`
+//! (and the camera and frame for image noise), so the same seed gives byte-identical output
+//! however many threads render. Clocks: frame `k` is stamped `T0_NS + round(k / fps * 1e9)`.
+
+pub mod fauna;
+pub mod imu;
+pub mod motion;
+pub mod noise;
+pub mod reef;
+pub mod render;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use image::ImageEncoder;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use nalgebra::{Isometry3, Vector3};
+use rand::SeedableRng;
+use rand::rngs::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::io::euroc::writer::{
+    GroundTruthRow, write_camera_sensor_yaml, write_groundtruth_csv, write_image_list,
+    write_imu_csv, write_imu_sensor_yaml, write_orientation_csv,
+};
+use crate::io::ply::write_mesh_ply;
+use crate::io::tum::{StampedPose, write_tum};
+use crate::rig::rigfile::Rig;
+use fauna::{Fish, Snowflake};
+use imu::InertialRecord;
+use motion::{DiverMotion, MotionParams};
+use reef::{Reef, ReefParams};
+use render::{Lamp, Scene, Sensor, Water};
+
+/// Time stamp of the first frame (2023-11-14T22:13:20Z), like EuRoC's absolute stamps.
+pub const T0_NS: i64 = 1_700_000_000_000_000_000;
+
+/// Water presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum WaterKind {
+    Clear,
+    Turbid,
+}
+
+impl WaterKind {
+    pub fn water(self) -> Water {
+        match self {
+            Self::Clear => Water::clear(),
+            Self::Turbid => Water::turbid(),
+        }
+    }
+}
+
+/// Parameters of a simulated dive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimParams {
+    pub seconds: f64,
+    /// Frame rate; `None`: the rig's camera rate.
+    pub fps: Option<f64>,
+    pub seed: u64,
+    pub water: WaterKind,
+    pub reef: ReefParams,
+    pub motion: MotionParams,
+    pub fish: usize,
+}
+
+impl Default for SimParams {
+    /// The default dive: 20 s, the rig's frame rate, seed 1, clear water, two fish.
+    fn default() -> Self {
+        Self {
+            seconds: 20.0,
+            fps: None,
+            seed: 1,
+            water: WaterKind::Clear,
+            reef: ReefParams::default(),
+            motion: MotionParams::default(),
+            fish: 2,
+        }
+    }
+}
+
+/// Errors of a simulation.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("{what} = {value} is out of range ({expected})")]
+    BadParameter {
+        what: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: cannot encode image: {message}")]
+    Encode { path: PathBuf, message: String },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
+    move |source| SimError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// What a simulated dive holds (deterministic: written to `sim.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct DiveSummary {
+    pub rig: String,
+    pub seed: u64,
+    pub water: WaterKind,
+    pub seconds: f64,
+    pub fps: f64,
+    pub frames: usize,
+    pub cameras: usize,
+    pub width: u32,
+    pub height: u32,
+    pub imu_samples: usize,
+    pub path_length_m: f64,
+    pub reef_triangles: usize,
+    pub marine_snow: usize,
+    pub fish: usize,
+}
+
+/// What a simulation wrote, and how long it took.
+#[derive(Debug, Clone, Serialize)]
+pub struct SimReport {
+    #[serde(flatten)]
+    pub dive: DiveSummary,
+    pub render_s: f64,
+    pub wall_s: f64,
+}
+
+/// The seeded world of a dive: everything but the images.
+pub struct World {
+    pub motion: DiverMotion,
+    pub reef: Reef,
+    pub fish: Vec<Fish>,
+    fish_mesh: Vec<(Vec<Vector3<f64>>, Vec<[u32; 3]>)>,
+    pub snow: Vec<Snowflake>,
+    pub water: Water,
+    /// Maps the lamp's frame (z along its beam) into the body frame.
+    pub body_from_lamp: Isometry3<f64>,
+}
+
+fn rng_for(seed: u64, purpose: &[u64]) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(noise::hash(seed, purpose))
+}
+
+const PURPOSE_MOTION: u64 = 1;
+const PURPOSE_REEF: u64 = 2;
+const PURPOSE_SNOW: u64 = 3;
+const PURPOSE_FISH: u64 = 4;
+const PURPOSE_IMU: u64 = 5;
+const PURPOSE_NOISE: u64 = 6;
+
+impl World {
+    /// Build the world for `rig` and `params`.
+    ///
+    /// # Errors
+    /// [`SimError::BadParameter`] for a non-positive duration.
+    pub fn new(rig: &Rig, params: &SimParams) -> Result<Self, SimError> {
+        if !(params.seconds.is_finite() && params.seconds > 0.0 && params.seconds <= 3600.0) {
+            return Err(SimError::BadParameter {
+                what: "seconds",
+                value: params.seconds,
+                expected: "0 < seconds <= 3600",
+            });
+        }
+        let motion =
+            DiverMotion::random(params.motion, &mut rng_for(params.seed, &[PURPOSE_MOTION]));
+        // The reef covers what any camera can see from anywhere on the path, with margin.
+        let (mut lo, mut hi) = (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        );
+        let steps = (params.seconds * 10.0).ceil() as usize + 10;
+        for k in 0..=steps {
+            let t = -0.5 + (params.seconds + 1.0) * k as f64 / steps as f64;
+            let p = motion.state(t).world_from_body.translation.vector;
+            lo = lo.inf(&p);
+            hi = hi.sup(&p);
+        }
+        let half_fov = rig
+            .calib
+            .cameras
+            .iter()
+            .map(|c| {
+                let cam = &c.camera;
+                (cam.cx.max(f64::from(cam.width) - cam.cx) / cam.fx)
+                    .max(cam.cy.max(f64::from(cam.height) - cam.cy) / cam.fy)
+            })
+            .fold(0.0, f64::max);
+        let margin = params.motion.altitude_m * half_fov * 1.4 + 0.5;
+        let reef = Reef::generate(
+            (lo.x - margin, hi.x + margin),
+            (lo.y - margin, hi.y + margin),
+            &params.reef,
+            &mut rng_for(params.seed, &[PURPOSE_REEF]),
+        );
+        let water = params.water.water();
+        let current = Vector3::new(0.04, 0.02, 0.0);
+        let drift = current * (params.seconds + 1.0);
+        let snow = fauna::marine_snow(
+            Vector3::new(lo.x - 1.5 - drift.x, lo.y - 1.5 - drift.y, 0.0),
+            Vector3::new(hi.x + 1.5, hi.y + 1.5, hi.z + 0.3),
+            water.snow_per_m3,
+            current,
+            &mut rng_for(params.seed, &[PURPOSE_SNOW]),
+        );
+        let fish = fauna::school(
+            params.fish,
+            params.motion.speed_m_s,
+            0.55,
+            params.seconds,
+            &mut rng_for(params.seed, &[PURPOSE_FISH]),
+        );
+        let fish_mesh = fish.iter().map(|f| f.mesh(12, 20)).collect();
+        // The lamp sits beside cam0 and shines along its optical axis.
+        let body_from_cam0 = rig.calib.cameras[0].body_from_cam;
+        let body_from_lamp = Isometry3::from_parts(
+            (body_from_cam0.translation.vector
+                + body_from_cam0.rotation * Vector3::new(0.05, -0.08, 0.0))
+            .into(),
+            body_from_cam0.rotation,
+        );
+        Ok(Self {
+            motion,
+            reef,
+            fish,
+            fish_mesh,
+            snow,
+            water,
+            body_from_lamp,
+        })
+    }
+
+    /// The scene at dive time `t_s` as seen from the body pose at that time.
+    pub fn scene(&self, t_s: f64) -> Scene<'_> {
+        let world_from_body = self.motion.state(t_s).world_from_body;
+        Scene {
+            reef: &self.reef,
+            fish: &self.fish,
+            fish_mesh: &self.fish_mesh,
+            snow: &self.snow,
+            water: self.water,
+            lamp: Lamp {
+                world_from_lamp: world_from_body * self.body_from_lamp,
+                power: 1.9,
+            },
+            t_s,
+        }
+    }
+}
+
+/// The sensor model of camera `index` of a rig.
+pub fn sensor_for(rig: &Rig, index: usize) -> Sensor {
+    Sensor {
+        color: rig.file.cameras.get(index).is_some_and(|c| c.color),
+        gain: [1.0, 0.96, 1.04, 0.98][index % 4],
+        full_well_e: 6000.0,
+        read_noise_e: 6.0,
+    }
+}
+
+/// Simulate a dive with `rig` and write it under `out` (created if needed). Files are first
+/// written to a temporary folder inside `out` and moved into place at the end, so a failed run
+/// leaves an earlier dive in `out` intact. `progress(done, total)` is called after each frame.
+///
+/// # Errors
+/// Bad parameters, I/O and encoding errors (naming the file).
+pub fn simulate(
+    rig: &Rig,
+    params: &SimParams,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SimReport, SimError> {
+    let wall = Instant::now();
+    let fps = params.fps.unwrap_or_else(|| rig.file.cameras[0].rate_hz);
+    if !(fps.is_finite() && fps > 0.0 && fps <= 1000.0) {
+        return Err(SimError::BadParameter {
+            what: "fps",
+            value: fps,
+            expected: "0 < fps <= 1000",
+        });
+    }
+    let world = World::new(rig, params)?;
+    std::fs::create_dir_all(out).map_err(io_err(out))?;
+    let tmp = out.join(format!(".reefmap-simulate-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    let result = write_dive(rig, params, fps, &world, &tmp, progress);
+    let report = match result {
+        Ok(report) => report,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
+    // Move into place: replace what an earlier run left under the same names.
+    for entry in std::fs::read_dir(&tmp).map_err(io_err(&tmp))? {
+        let entry = entry.map_err(io_err(&tmp))?;
+        let target = out.join(entry.file_name());
+        if target.is_dir() {
+            std::fs::remove_dir_all(&target).map_err(io_err(&target))?;
+        }
+        std::fs::rename(entry.path(), &target).map_err(io_err(&target))?;
+    }
+    std::fs::remove_dir(&tmp).map_err(io_err(&tmp))?;
+    Ok(SimReport {
+        wall_s: wall.elapsed().as_secs_f64(),
+        ..report
+    })
+}
+
+fn encode_png(image: &image::DynamicImage, path: &Path) -> Result<(), SimError> {
+    let mut bytes = Vec::with_capacity(image.as_bytes().len() / 2);
+    PngEncoder::new_with_quality(&mut bytes, CompressionType::Fast, FilterType::Sub)
+        .write_image(
+            image.as_bytes(),
+            image.width(),
+            image.height(),
+            image.color().into(),
+        )
+        .map_err(|e| SimError::Encode {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    crate::io::atomic::write_bytes_atomic(path, &bytes).map_err(io_err(path))
+}
+
+fn write_dive(
+    rig: &Rig,
+    params: &SimParams,
+    fps: f64,
+    world: &World,
+    dir: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SimReport, SimError> {
+    let mav0 = dir.join("mav0");
+    let n_frames = ((params.seconds * fps + 1e-9).floor() as usize).max(1);
+    let stamps: Vec<i64> = (0..n_frames)
+        .map(|k| T0_NS + (k as f64 / fps * 1e9).round() as i64)
+        .collect();
+    let rel_s = |t_ns: i64| (t_ns - T0_NS) as f64 * 1e-9;
+    for (i, cam) in rig.calib.cameras.iter().enumerate() {
+        let folder = mav0.join(&rig.file.cameras[i].folder);
+        let data = folder.join("data");
+        std::fs::create_dir_all(&data).map_err(io_err(&data))?;
+        write_camera_sensor_yaml(
+            &folder.join("sensor.yaml"),
+            cam,
+            fps,
+            &format!("reefmap simulated {} ({})", cam.camera.name, rig.file.name),
+        )
+        .map_err(io_err(&folder))?;
+        write_image_list(&folder.join("data.csv"), &stamps).map_err(io_err(&folder))?;
+    }
+
+    // Images: frames in parallel, each with its own noise stream.
+    let render_start = Instant::now();
+    let done = AtomicUsize::new(0);
+    (0..n_frames).into_par_iter().try_for_each_init(
+        render::Scratch::new,
+        |scratch, k| -> Result<(), SimError> {
+            let t = rel_s(stamps[k]);
+            let scene = world.scene(t);
+            let world_from_body = world.motion.state(t).world_from_body;
+            for (i, cam) in rig.calib.cameras.iter().enumerate() {
+                let mut rng = rng_for(params.seed, &[PURPOSE_NOISE, i as u64, k as u64]);
+                let view = render::render_view(
+                    &scene,
+                    &cam.camera,
+                    &(world_from_body * cam.body_from_cam),
+                    &sensor_for(rig, i),
+                    scratch,
+                    &mut rng,
+                );
+                let path = mav0
+                    .join(&rig.file.cameras[i].folder)
+                    .join("data")
+                    .join(format!("{}.png", stamps[k]));
+                encode_png(&view.image, &path)?;
+            }
+            progress(done.fetch_add(1, Ordering::Relaxed) + 1, n_frames);
+            Ok(())
+        },
+    )?;
+    let render_s = render_start.elapsed().as_secs_f64();
+
+    // Inertial sensor: from half a second before the first frame to half a second after the last.
+    let t_last = rel_s(stamps[n_frames - 1]);
+    let mut imu_samples = 0;
+    let mut gt_bias = Vec::new();
+    if let (Some(imu), Some(rig_imu)) = (&rig.calib.imu, &rig.file.imu) {
+        let folder = mav0.join(&rig_imu.folder);
+        std::fs::create_dir_all(&folder).map_err(io_err(&folder))?;
+        write_imu_sensor_yaml(
+            &folder.join("sensor.yaml"),
+            imu,
+            &format!("reefmap simulated {:?} ({})", imu.kind, rig.file.name),
+        )
+        .map_err(io_err(&folder))?;
+        let record = imu::simulate_inertial(
+            &world.motion,
+            imu,
+            T0_NS,
+            -0.5,
+            t_last + 0.5,
+            &mut rng_for(params.seed, &[PURPOSE_IMU]),
+        );
+        let csv = folder.join("data.csv");
+        match record {
+            InertialRecord::Imu(samples) => {
+                imu_samples = samples.len();
+                let rows: Vec<_> = samples
+                    .iter()
+                    .map(|s| (s.t_ns, s.gyro_rad_s, s.accel_m_s2))
+                    .collect();
+                write_imu_csv(&csv, &rows).map_err(io_err(&csv))?;
+                gt_bias = samples;
+            }
+            InertialRecord::Orientation(samples) => {
+                imu_samples = samples.len();
+                let rows: Vec<_> = samples.iter().map(|s| (s.t_ns, s.world_from_imu)).collect();
+                write_orientation_csv(&csv, &rows).map_err(io_err(&csv))?;
+            }
+        }
+    }
+
+    // Ground truth: the body state at the IMU rate (EuRoC style) with the true biases, and the
+    // body and cam0 poses at every frame (TUM).
+    let gt_dir = mav0.join("state_groundtruth_estimate0");
+    std::fs::create_dir_all(&gt_dir).map_err(io_err(&gt_dir))?;
+    let gt_rows: Vec<GroundTruthRow> = if gt_bias.is_empty() {
+        stamps
+            .iter()
+            .map(|&t| {
+                let s = world.motion.state(rel_s(t));
+                GroundTruthRow {
+                    t_ns: t,
+                    world_from_body: s.world_from_body,
+                    velocity_m_s: s.velocity_in_world_m_s,
+                    gyro_bias_rad_s: Vector3::zeros(),
+                    accel_bias_m_s2: Vector3::zeros(),
+                }
+            })
+            .collect()
+    } else {
+        gt_bias
+            .iter()
+            .map(|b| {
+                let s = world.motion.state(rel_s(b.t_ns));
+                GroundTruthRow {
+                    t_ns: b.t_ns,
+                    world_from_body: s.world_from_body,
+                    velocity_m_s: s.velocity_in_world_m_s,
+                    gyro_bias_rad_s: b.gyro_bias_rad_s,
+                    accel_bias_m_s2: b.accel_bias_m_s2,
+                }
+            })
+            .collect()
+    };
+    let gt_csv = gt_dir.join("data.csv");
+    write_groundtruth_csv(&gt_csv, &gt_rows).map_err(io_err(&gt_csv))?;
+    let body_poses: Vec<StampedPose> = stamps
+        .iter()
+        .map(|&t| StampedPose {
+            t_ns: t,
+            world_from_frame: world.motion.state(rel_s(t)).world_from_body,
+        })
+        .collect();
+    let body_from_cam0 = rig.calib.cameras[0].body_from_cam;
+    let cam0_poses: Vec<StampedPose> = body_poses
+        .iter()
+        .map(|p| StampedPose {
+            t_ns: p.t_ns,
+            world_from_frame: p.world_from_frame * body_from_cam0,
+        })
+        .collect();
+    let path_length_m = body_poses
+        .windows(2)
+        .map(|w| {
+            (w[1].world_from_frame.translation.vector - w[0].world_from_frame.translation.vector)
+                .norm()
+        })
+        .sum();
+    for (name, poses) in [
+        ("groundtruth.tum", &body_poses),
+        ("groundtruth_cam0.tum", &cam0_poses),
+    ] {
+        let path = dir.join(name);
+        write_tum(&path, poses).map_err(io_err(&path))?;
+    }
+
+    // The true surface and the calibration the renderer used.
+    let truth = dir.join("truth");
+    std::fs::create_dir_all(&truth).map_err(io_err(&truth))?;
+    let (vertices, colors, triangles) = world.reef.mesh();
+    let seabed = truth.join("seabed.ply");
+    write_mesh_ply(&seabed, &vertices, Some(&colors), &triangles).map_err(io_err(&seabed))?;
+    let calib_path = dir.join("calib.yaml");
+    crate::io::atomic::write_bytes_atomic(&calib_path, rig.calib.to_yaml_string().as_bytes())
+        .map_err(io_err(&calib_path))?;
+
+    let cam0 = &rig.calib.cameras[0].camera;
+    let dive = DiveSummary {
+        rig: rig.file.name.clone(),
+        seed: params.seed,
+        water: params.water,
+        seconds: params.seconds,
+        fps,
+        frames: n_frames,
+        cameras: rig.calib.cameras.len(),
+        width: cam0.width,
+        height: cam0.height,
+        imu_samples,
+        path_length_m,
+        reef_triangles: triangles.len(),
+        marine_snow: world.snow.len(),
+        fish: world.fish.len(),
+    };
+    let json = dir.join("sim.json");
+    let text = serde_json::to_string_pretty(&dive).unwrap_or_default();
+    crate::io::atomic::write_bytes_atomic(&json, text.as_bytes()).map_err(io_err(&json))?;
+    Ok(SimReport {
+        dive,
+        render_s,
+        wall_s: 0.0,
+    })
+}

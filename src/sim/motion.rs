@@ -1,0 +1,182 @@
+//! Diver motion: a smooth (C-infinity) 6-DOF trajectory of the rig's body frame along a transect.
+//!
+//! Position: `x = x0 + v t + surge(t)`, `y = sway(t)`, `z = z0 + heave(t)`, each a sum of
+//! sinusoids; orientation `world_from_body = Rz(yaw) Ry(pitch) Rx(roll)` with each angle a sum
+//! of sinusoids (slow wobble plus a faster fin-kick component). Because every term is analytic,
+//! velocity, acceleration and body angular rate are exact, and so are the simulated IMU samples.
+//!
+//! Body angular rate for ZYX Euler angles (roll r, pitch p, yaw y):
+//! `w_body = [r' - y' sin p, p' cos r + y' cos p sin r, -p' sin r + y' cos p cos r]`.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, RngExt};
+
+/// One sinusoid `amp sin(omega t + phase)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Harmonic {
+    pub amp: f64,
+    pub omega_rad_s: f64,
+    pub phase_rad: f64,
+}
+
+impl Harmonic {
+    fn random(rng: &mut impl Rng, amp: f64, period_s: (f64, f64)) -> Self {
+        let period = rng.random_range(period_s.0..period_s.1);
+        Self {
+            amp: amp * rng.random_range(0.6..1.0),
+            omega_rad_s: std::f64::consts::TAU / period,
+            phase_rad: rng.random_range(0.0..std::f64::consts::TAU),
+        }
+    }
+
+    /// Value, first and second derivative at `t`.
+    #[inline]
+    fn eval(&self, t: f64) -> [f64; 3] {
+        let a = self.omega_rad_s * t + self.phase_rad;
+        let (s, c) = a.sin_cos();
+        let w = self.omega_rad_s;
+        [self.amp * s, self.amp * w * c, -self.amp * w * w * s]
+    }
+}
+
+fn sum(hs: &[Harmonic], t: f64) -> [f64; 3] {
+    hs.iter().fold([0.0; 3], |acc, h| {
+        let v = h.eval(t);
+        [acc[0] + v[0], acc[1] + v[1], acc[2] + v[2]]
+    })
+}
+
+/// How strongly the diver moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionParams {
+    pub speed_m_s: f64,
+    /// Height of the body frame above the mean sand level.
+    pub altitude_m: f64,
+    pub sway_m: f64,
+    pub heave_m: f64,
+    pub surge_m: f64,
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+    pub yaw_rad: f64,
+}
+
+impl Default for MotionParams {
+    fn default() -> Self {
+        Self {
+            speed_m_s: 0.25,
+            altitude_m: 1.63,
+            sway_m: 0.15,
+            heave_m: 0.08,
+            surge_m: 0.05,
+            roll_rad: 6_f64.to_radians(),
+            pitch_rad: 4_f64.to_radians(),
+            yaw_rad: 5_f64.to_radians(),
+        }
+    }
+}
+
+/// The body's state at one instant, exact.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BodyState {
+    pub world_from_body: Isometry3<f64>,
+    pub velocity_in_world_m_s: Vector3<f64>,
+    pub accel_in_world_m_s2: Vector3<f64>,
+    pub angular_rate_in_body_rad_s: Vector3<f64>,
+}
+
+/// A seeded diver trajectory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DiverMotion {
+    pub params: MotionParams,
+    surge: Vec<Harmonic>,
+    sway: Vec<Harmonic>,
+    heave: Vec<Harmonic>,
+    roll: Vec<Harmonic>,
+    pitch: Vec<Harmonic>,
+    yaw: Vec<Harmonic>,
+}
+
+impl DiverMotion {
+    /// A trajectory drawn from `rng`.
+    pub fn random(params: MotionParams, rng: &mut impl Rng) -> Self {
+        let mut three = |amp: f64| {
+            vec![
+                Harmonic::random(rng, amp * 0.7, (6.0, 11.0)),
+                Harmonic::random(rng, amp * 0.3, (2.5, 4.5)),
+                Harmonic::random(rng, amp * 0.08, (0.9, 1.6)),
+            ]
+        };
+        Self {
+            surge: three(params.surge_m),
+            sway: three(params.sway_m),
+            heave: three(params.heave_m),
+            roll: three(params.roll_rad),
+            pitch: three(params.pitch_rad),
+            yaw: three(params.yaw_rad),
+            params,
+        }
+    }
+
+    /// Position, velocity, acceleration, orientation and body rate at `t_s` (seconds from the
+    /// start of the dive).
+    pub fn state(&self, t_s: f64) -> BodyState {
+        let (sx, sy, sz) = (
+            sum(&self.surge, t_s),
+            sum(&self.sway, t_s),
+            sum(&self.heave, t_s),
+        );
+        let v = self.params.speed_m_s;
+        let position = Vector3::new(v * t_s + sx[0], sy[0], self.params.altitude_m + sz[0]);
+        let velocity = Vector3::new(v + sx[1], sy[1], sz[1]);
+        let accel = Vector3::new(sx[2], sy[2], sz[2]);
+        let [r, rd, _] = sum(&self.roll, t_s);
+        let [p, pd, _] = sum(&self.pitch, t_s);
+        let [y, yd, _] = sum(&self.yaw, t_s);
+        let rotation = UnitQuaternion::from_euler_angles(r, p, y);
+        let (sr, cr) = r.sin_cos();
+        let (sp, cp) = p.sin_cos();
+        let rate = Vector3::new(
+            rd - yd * sp,
+            pd * cr + yd * cp * sr,
+            -pd * sr + yd * cp * cr,
+        );
+        BodyState {
+            world_from_body: Isometry3::from_parts(Translation3::from(position), rotation),
+            velocity_in_world_m_s: velocity,
+            accel_in_world_m_s2: accel,
+            angular_rate_in_body_rad_s: rate,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand::rngs::ChaCha8Rng;
+
+    #[test]
+    fn derivatives_match_finite_differences() {
+        let m = DiverMotion::random(MotionParams::default(), &mut ChaCha8Rng::seed_from_u64(4));
+        let h = 1e-4;
+        for k in 0..50 {
+            let t = k as f64 * 0.37;
+            let s = m.state(t);
+            let (a, b) = (m.state(t - h), m.state(t + h));
+            let v_fd = (b.world_from_body.translation.vector
+                - a.world_from_body.translation.vector)
+                / (2.0 * h);
+            assert!((v_fd - s.velocity_in_world_m_s).norm() < 1e-6);
+            let acc_fd = (b.velocity_in_world_m_s - a.velocity_in_world_m_s) / (2.0 * h);
+            assert!((acc_fd - s.accel_in_world_m_s2).norm() < 1e-6);
+            // Body rate: R(t)^T R(t+h) ~ Exp(w h).
+            let rel = a.world_from_body.rotation.inverse() * b.world_from_body.rotation;
+            let w_fd = rel.scaled_axis() / (2.0 * h);
+            assert!(
+                (w_fd - s.angular_rate_in_body_rad_s).norm() < 1e-6,
+                "{w_fd} vs {}",
+                s.angular_rate_in_body_rad_s
+            );
+        }
+    }
+}
