@@ -1,7 +1,19 @@
 //! Rigid-body geometry on nalgebra: SO(3) and SE(3) exponential and logarithm maps.
 //!
+//! - [`so3`]: `hat`/`vee`, `exp`/`log` on `UnitQuaternion<f64>`, the left and right Jacobians
+//!   and their inverses, and [`rotation_angle_between`].
+//! - [`se3`]: `exp`/`log` on `Isometry3<f64>` for tangent vectors `(rho, phi)` (translation
+//!   first), the adjoint, and geodesic [`se3::interpolate`].
+//!
+//! # Conventions
+//!
 //! Poses are `nalgebra::Isometry3<f64>` named by the frames they map: `world_from_cam`
 //! maps a point in camera coordinates into world coordinates (`p_in_world = world_from_cam *
-//! p_in_cam`).
+//! p_in_cam`), the `T_world_cam` of `PRODUCT.md`, and composes right to left
+//! (`world_from_imu = world_from_cam * cam_from_imu`). Quaternions are Hamilton (`ij = k`,
+//! active rotation `q p q*`); metres and radians throughout.
 
+pub mod se3;
 pub mod so3;
+
+pub use so3::rotation_angle_between;
