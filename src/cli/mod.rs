@@ -24,6 +24,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Write a synthetic reef dive with exact ground truth (EuRoC/ASL folder).
+    #[command(allow_negative_numbers = true)]
     Simulate(simulate::Args),
     /// Tell what a recording holds: streams, counts, rates, image sizes and encodings, gaps.
     Inspect(inspect::Args),
@@ -82,10 +83,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 pub fn main_exit_code() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
+        Err(err) if err.use_stderr() => {
+            // One line: clap's first line, without the usage block that follows it.
+            let text = err.render().to_string();
+            let first = text.lines().next().unwrap_or("error: invalid arguments");
+            eprintln!("{first} (see --help)");
+            return ExitCode::from(2);
+        }
         Err(err) => {
-            let code = if err.use_stderr() { 2 } else { 0 };
             let _ = err.print();
-            return ExitCode::from(code);
+            return ExitCode::SUCCESS;
         }
     };
     match run(cli) {

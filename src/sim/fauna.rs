@@ -62,6 +62,13 @@ pub fn marine_snow(
         .collect()
 }
 
+/// A triangle mesh in an object's own frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectMesh {
+    pub vertices: Vec<Vector3<f64>>,
+    pub triangles: Vec<[u32; 3]>,
+}
+
 /// A fish: an ellipsoid body swimming along a wavy path.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fish {
@@ -120,7 +127,7 @@ impl Fish {
     }
 
     /// The body as a triangle mesh in fish coordinates.
-    pub fn mesh(&self, rings: usize, segments: usize) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
+    pub fn mesh(&self, rings: usize, segments: usize) -> ObjectMesh {
         let s = self.semi_axes_m;
         let mut vertices = vec![Vector3::new(s.x, 0.0, 0.0)];
         for r in 1..rings {
@@ -148,7 +155,10 @@ impl Fish {
                 triangles.push([ring(r, k), ring(r + 1, k + 1), ring(r, k + 1)]);
             }
         }
-        (vertices, triangles)
+        ObjectMesh {
+            vertices,
+            triangles,
+        }
     }
 }
 

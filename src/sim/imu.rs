@@ -14,6 +14,7 @@ use rand::{Rng, RngExt};
 use rand_distr::{Distribution, StandardNormal};
 
 use super::motion::DiverMotion;
+use crate::io::euroc::OrientationSample;
 use crate::rig::{ImuCalibration, ImuKind};
 
 /// Standard gravity in the world frame (z up).
@@ -27,13 +28,6 @@ pub struct ImuTruthSample {
     pub accel_m_s2: Vector3<f64>,
     pub gyro_bias_rad_s: Vector3<f64>,
     pub accel_bias_m_s2: Vector3<f64>,
-}
-
-/// One 3-DOF orientation sample: `world_from_imu` as the sensor reports it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OrientationSample {
-    pub t_ns: i64,
-    pub world_from_imu: UnitQuaternion<f64>,
 }
 
 /// What the rig's inertial sensor recorded.
@@ -118,7 +112,7 @@ pub fn simulate_inertial(
                     let jitter = UnitQuaternion::from_scaled_axis(normal3(rng) * sigma);
                     OrientationSample {
                         t_ns: t0_ns + rel_ns,
-                        world_from_imu: heading_error * truth * jitter,
+                        world_from_sensor: heading_error * truth * jitter,
                     }
                 })
                 .collect();

@@ -31,9 +31,10 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::io::euroc::writer::{
-    GroundTruthRow, write_camera_sensor_yaml, write_groundtruth_csv, write_image_list,
-    write_imu_csv, write_imu_sensor_yaml, write_orientation_csv,
+    write_camera_sensor_yaml, write_groundtruth_csv, write_image_list, write_imu_csv,
+    write_imu_sensor_yaml, write_orientation_csv,
 };
+use crate::io::euroc::{GroundTruthState, ImuSample};
 use crate::io::ply::write_mesh_ply;
 use crate::io::tum::{StampedPose, write_tum};
 use crate::rig::rigfile::Rig;
@@ -150,7 +151,7 @@ pub struct World {
     pub motion: DiverMotion,
     pub reef: Reef,
     pub fish: Vec<Fish>,
-    fish_mesh: Vec<(Vec<Vector3<f64>>, Vec<[u32; 3]>)>,
+    fish_mesh: Vec<fauna::ObjectMesh>,
     pub snow: Vec<Snowflake>,
     pub water: Water,
     /// Maps the lamp's frame (z along its beam) into the body frame.
@@ -428,17 +429,20 @@ fn write_dive(
         match record {
             InertialRecord::Imu(samples) => {
                 imu_samples = samples.len();
-                let rows: Vec<_> = samples
+                let rows: Vec<ImuSample> = samples
                     .iter()
-                    .map(|s| (s.t_ns, s.gyro_rad_s, s.accel_m_s2))
+                    .map(|s| ImuSample {
+                        t_ns: s.t_ns,
+                        gyro_rad_s: s.gyro_rad_s,
+                        accel_m_s2: s.accel_m_s2,
+                    })
                     .collect();
                 write_imu_csv(&csv, &rows).map_err(io_err(&csv))?;
                 gt_bias = samples;
             }
             InertialRecord::Orientation(samples) => {
                 imu_samples = samples.len();
-                let rows: Vec<_> = samples.iter().map(|s| (s.t_ns, s.world_from_imu)).collect();
-                write_orientation_csv(&csv, &rows).map_err(io_err(&csv))?;
+                write_orientation_csv(&csv, &samples).map_err(io_err(&csv))?;
             }
         }
     }
@@ -447,17 +451,18 @@ fn write_dive(
     // body and cam0 poses at every frame (TUM).
     let gt_dir = mav0.join("state_groundtruth_estimate0");
     std::fs::create_dir_all(&gt_dir).map_err(io_err(&gt_dir))?;
-    let gt_rows: Vec<GroundTruthRow> = if gt_bias.is_empty() {
+    // Without a 6-DOF IMU the state has no biases: the file then has 11 columns.
+    let gt_rows: Vec<GroundTruthState> = if gt_bias.is_empty() {
         stamps
             .iter()
             .map(|&t| {
                 let s = world.motion.state(rel_s(t));
-                GroundTruthRow {
+                GroundTruthState {
                     t_ns: t,
                     world_from_body: s.world_from_body,
-                    velocity_m_s: s.velocity_in_world_m_s,
-                    gyro_bias_rad_s: Vector3::zeros(),
-                    accel_bias_m_s2: Vector3::zeros(),
+                    velocity_in_world_m_s: Some(s.velocity_in_world_m_s),
+                    gyro_bias_rad_s: None,
+                    accel_bias_m_s2: None,
                 }
             })
             .collect()
@@ -466,12 +471,12 @@ fn write_dive(
             .iter()
             .map(|b| {
                 let s = world.motion.state(rel_s(b.t_ns));
-                GroundTruthRow {
+                GroundTruthState {
                     t_ns: b.t_ns,
                     world_from_body: s.world_from_body,
-                    velocity_m_s: s.velocity_in_world_m_s,
-                    gyro_bias_rad_s: b.gyro_bias_rad_s,
-                    accel_bias_m_s2: b.accel_bias_m_s2,
+                    velocity_in_world_m_s: Some(s.velocity_in_world_m_s),
+                    gyro_bias_rad_s: Some(b.gyro_bias_rad_s),
+                    accel_bias_m_s2: Some(b.accel_bias_m_s2),
                 }
             })
             .collect()
@@ -511,9 +516,15 @@ fn write_dive(
     // The true surface and the calibration the renderer used.
     let truth = dir.join("truth");
     std::fs::create_dir_all(&truth).map_err(io_err(&truth))?;
-    let (vertices, colors, triangles) = world.reef.mesh();
+    let mesh = world.reef.mesh();
     let seabed = truth.join("seabed.ply");
-    write_mesh_ply(&seabed, &vertices, Some(&colors), &triangles).map_err(io_err(&seabed))?;
+    write_mesh_ply(
+        &seabed,
+        &mesh.vertices,
+        mesh.colors.as_deref(),
+        &mesh.triangles,
+    )
+    .map_err(io_err(&seabed))?;
     let calib_path = dir.join("calib.yaml");
     crate::io::atomic::write_bytes_atomic(&calib_path, rig.calib.to_yaml_string().as_bytes())
         .map_err(io_err(&calib_path))?;
@@ -531,7 +542,7 @@ fn write_dive(
         height: cam0.height,
         imu_samples,
         path_length_m,
-        reef_triangles: triangles.len(),
+        reef_triangles: mesh.triangles.len(),
         marine_snow: world.snow.len(),
         fish: world.fish.len(),
     };

@@ -13,6 +13,7 @@ use rand::{Rng, RngExt};
 use rayon::prelude::*;
 
 use super::noise::{fbm, hash, value_noise};
+use crate::io::ply::PlyMesh;
 
 /// What covers the sea floor at a point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -39,8 +40,8 @@ impl Default for ReefParams {
         Self {
             cell_m: 0.01,
             texel_m: 0.002,
-            corals_per_m2: 0.55,
-            rocks_per_m2: 0.3,
+            corals_per_m2: 1.0,
+            rocks_per_m2: 0.22,
         }
     }
 }
@@ -435,7 +436,7 @@ impl Reef {
 
     /// The true surface as a triangle mesh: vertices (f32 world coordinates), sRGB vertex
     /// colours, triangles.
-    pub fn mesh(&self) -> (Vec<Vector3<f32>>, Vec<[u8; 3]>, Vec<[u32; 3]>) {
+    pub fn mesh(&self) -> PlyMesh {
         let mut vertices = Vec::with_capacity(self.nx * self.ny);
         let mut colors = Vec::with_capacity(self.nx * self.ny);
         for j in 0..self.ny {
@@ -456,7 +457,11 @@ impl Reef {
                 triangles.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
             }
         }
-        (vertices, colors, triangles)
+        PlyMesh {
+            vertices,
+            colors: Some(colors),
+            triangles,
+        }
     }
 
     /// A deterministic fingerprint of the generated surface and texture (for tests).

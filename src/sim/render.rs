@@ -20,7 +20,7 @@ use nalgebra::{Isometry3, Vector2, Vector3};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::fauna::{Fish, Snowflake};
+use super::fauna::{Fish, ObjectMesh, Snowflake};
 use super::reef::{BLOCK_CELLS, Reef};
 use crate::rig::Camera;
 
@@ -89,7 +89,7 @@ pub struct View {
 pub struct Scene<'a> {
     pub reef: &'a Reef,
     pub fish: &'a [Fish],
-    pub fish_mesh: &'a [(Vec<Vector3<f64>>, Vec<[u32; 3]>)],
+    pub fish_mesh: &'a [ObjectMesh],
     pub snow: &'a [Snowflake],
     pub water: Water,
     pub lamp: Lamp,
@@ -331,15 +331,16 @@ pub fn render_view(
     let target = &mut scratch.target;
     target.reset(w, h);
     rasterise_reef(scene.reef, &proj, target);
-    for (k, (fish, (verts, tris))) in scene.fish.iter().zip(scene.fish_mesh).enumerate() {
+    for (k, (fish, mesh)) in scene.fish.iter().zip(scene.fish_mesh).enumerate() {
         let pose = fish.pose(scene.t_s);
-        let world: Vec<Vector3<f64>> = verts
+        let world: Vec<Vector3<f64>> = mesh
+            .vertices
             .iter()
             .map(|v| pose * nalgebra::Point3::from(*v))
             .map(|p| p.coords)
             .collect();
         let projected: Vec<Option<Projected>> = world.iter().map(|p| proj.project(p)).collect();
-        for t in tris {
+        for t in &mesh.triangles {
             let [a, b, c] = t.map(|i| i as usize);
             if let (Some(pa), Some(pb), Some(pc)) = (projected[a], projected[b], projected[c]) {
                 let attr = [a, b, c].map(|i| world[i].cast::<f32>().into());
@@ -589,5 +590,159 @@ fn finish(
             px.0 = [noisy(0.299 * v[0] + 0.587 * v[1] + 0.114 * v[2])];
         }
         DynamicImage::ImageLuma8(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::rigfile::Rig;
+    use crate::sim::reef::ReefParams;
+    use nalgebra::{Translation3, UnitQuaternion};
+    use rand::SeedableRng;
+    use rand::rngs::ChaCha8Rng;
+
+    /// Depth along a pixel's ray by marching and bisecting on the true surface.
+    fn ray_cast_depth(
+        reef: &Reef,
+        camera: &Camera,
+        world_from_cam: &Isometry3<f64>,
+        u: f64,
+        v: f64,
+    ) -> Option<f64> {
+        let ray_in_cam = camera.unproject(&Vector2::new(u, v)).ok()?;
+        let origin = world_from_cam.translation.vector;
+        let dir = world_from_cam.rotation * ray_in_cam;
+        let above = |t: f64| {
+            let p = origin + dir * t;
+            reef.height_at(p.x, p.y).map(|h| p.z - h)
+        };
+        let (mut t0, step) = (0.3, 0.002);
+        while t0 < 5.0 {
+            let t1 = t0 + step;
+            if above(t1)? < 0.0 {
+                let (mut lo, mut hi) = (t0, t1);
+                for _ in 0..60 {
+                    let mid = 0.5 * (lo + hi);
+                    if above(mid)? > 0.0 {
+                        lo = mid
+                    } else {
+                        hi = mid
+                    }
+                }
+                return Some(0.5 * (lo + hi));
+            }
+            t0 = t1;
+        }
+        None
+    }
+
+    #[test]
+    fn rendered_depth_equals_ray_cast_on_the_true_surface() {
+        let rig = Rig::load("aquasensor-v1").unwrap();
+        let camera = &rig.calib.cameras[1].camera; // distorted, off-centre principal point
+        let reef = Reef::generate(
+            (-1.5, 1.5),
+            (-1.2, 1.2),
+            &ReefParams::default(),
+            &mut ChaCha8Rng::seed_from_u64(3),
+        );
+        // Looking down from 1.5 m, tilted by a few degrees.
+        let world_from_cam = Isometry3::from_parts(
+            Translation3::new(0.1, -0.05, 1.5),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI + 0.08, -0.05, 0.3),
+        );
+        let scene = Scene {
+            reef: &reef,
+            fish: &[],
+            fish_mesh: &[],
+            snow: &[],
+            water: Water::clear(),
+            lamp: Lamp {
+                world_from_lamp: world_from_cam,
+                power: 1.9,
+            },
+            t_s: 0.0,
+        };
+        let sensor = Sensor {
+            color: false,
+            gain: 1.0,
+            full_well_e: 6000.0,
+            read_noise_e: 6.0,
+        };
+        let view = render_view(
+            &scene,
+            camera,
+            &world_from_cam,
+            &sensor,
+            &mut Scratch::new(),
+            &mut ChaCha8Rng::seed_from_u64(1),
+        );
+        let mut errors = Vec::new();
+        for v in (0..camera.height).step_by(23) {
+            for u in (0..camera.width).step_by(29) {
+                let rendered = f64::from(view.depth_m[(v * camera.width + u) as usize]);
+                let cast =
+                    ray_cast_depth(&reef, camera, &world_from_cam, f64::from(u), f64::from(v))
+                        .expect("the ray meets the reef");
+                errors.push((rendered - cast).abs());
+            }
+        }
+        errors.sort_by(f64::total_cmp);
+        let p95 = errors[errors.len() * 95 / 100];
+        assert!(errors.len() > 400);
+        assert!(
+            errors[errors.len() / 2] < 1e-5,
+            "median depth error {} m",
+            errors[errors.len() / 2]
+        );
+        // Only pixels on occlusion edges may differ (the step of the ray march skips slivers).
+        assert!(p95 < 1e-4, "95th percentile depth error {p95} m");
+    }
+
+    #[test]
+    fn open_water_shows_the_veiling_light() {
+        let rig = Rig::load("aquasensor-v1").unwrap();
+        let camera = &rig.calib.cameras[0].camera;
+        let reef = Reef::generate(
+            (-0.5, 0.5),
+            (-0.5, 0.5),
+            &ReefParams::default(),
+            &mut ChaCha8Rng::seed_from_u64(3),
+        );
+        // Looking up at the surface: nothing but water.
+        let world_from_cam =
+            Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.5), UnitQuaternion::identity());
+        let scene = Scene {
+            reef: &reef,
+            fish: &[],
+            fish_mesh: &[],
+            snow: &[],
+            water: Water::turbid(),
+            lamp: Lamp {
+                world_from_lamp: world_from_cam,
+                power: 1.9,
+            },
+            t_s: 0.0,
+        };
+        let sensor = Sensor {
+            color: true,
+            gain: 1.0,
+            full_well_e: 6000.0,
+            read_noise_e: 6.0,
+        };
+        let view = render_view(
+            &scene,
+            camera,
+            &world_from_cam,
+            &sensor,
+            &mut Scratch::new(),
+            &mut ChaCha8Rng::seed_from_u64(1),
+        );
+        assert!(view.depth_m.iter().all(|d| d.is_infinite()));
+        let rgb = view.image.to_rgb8();
+        let centre = rgb.get_pixel(camera.width / 2, camera.height / 2).0;
+        // Turbid water is green-grey: green and blue above red.
+        assert!(centre[1] > centre[0] && centre[2] > centre[0], "{centre:?}");
     }
 }

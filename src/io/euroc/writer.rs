@@ -11,21 +11,12 @@
 use std::io::{self, Write};
 use std::path::Path;
 
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::Isometry3;
 
+use super::{GroundTruthState, ImuSample, OrientationSample};
 use crate::io::atomic::write_atomic;
 use crate::rig::calib::row_major_from_isometry;
-use crate::rig::{CalibratedCamera, ImuCalibration};
-
-/// One ground-truth state row (EuRoC `state_groundtruth_estimate0`).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GroundTruthRow {
-    pub t_ns: i64,
-    pub world_from_body: Isometry3<f64>,
-    pub velocity_m_s: Vector3<f64>,
-    pub gyro_bias_rad_s: Vector3<f64>,
-    pub accel_bias_m_s2: Vector3<f64>,
-}
+use crate::rig::{CalibratedCamera, ImuCalibration, ImuKind};
 
 fn t_bs(w: &mut impl Write, iso: &Isometry3<f64>) -> io::Result<()> {
     let m = row_major_from_isometry(iso);
@@ -81,15 +72,28 @@ pub fn write_camera_sensor_yaml(
     })
 }
 
-/// `sensor.yaml` of a 6-DOF IMU or a 3-DOF orientation sensor.
+/// `sensor.yaml` of a 6-DOF IMU (`sensor_type: imu`, EuRoC's keys) or of a 3-DOF orientation
+/// sensor (`sensor_type: orientation`, reefmap's extension: `rate_hz`, `orientation_noise_rad`).
 ///
 /// # Errors
 /// I/O errors.
 pub fn write_imu_sensor_yaml(path: &Path, imu: &ImuCalibration, comment: &str) -> io::Result<()> {
     write_atomic(path, |w| {
+        let n = imu.noise;
+        if imu.kind == ImuKind::Orientation {
+            writeln!(
+                w,
+                "%YAML:1.0\nsensor_type: orientation\ncomment: {comment}\n"
+            )?;
+            t_bs(w, &imu.body_from_imu)?;
+            return writeln!(
+                w,
+                "rate_hz: {}\norientation_noise_rad: {:e}  # [ rad ] white noise per axis",
+                imu.rate_hz, n.orientation_noise_rad
+            );
+        }
         writeln!(w, "%YAML:1.0\nsensor_type: imu\ncomment: {comment}\n")?;
         t_bs(w, &imu.body_from_imu)?;
-        let n = imu.noise;
         writeln!(
             w,
             "rate_hz: {}\n\n# inertial sensor noise model parameters (static)\n\
@@ -124,14 +128,15 @@ pub fn write_image_list(path: &Path, stamps_ns: &[i64]) -> io::Result<()> {
 ///
 /// # Errors
 /// I/O errors.
-pub fn write_imu_csv(path: &Path, rows: &[(i64, Vector3<f64>, Vector3<f64>)]) -> io::Result<()> {
+pub fn write_imu_csv(path: &Path, rows: &[ImuSample]) -> io::Result<()> {
     write_atomic(path, |w| {
         writeln!(
             w,
             "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],\
              a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]"
         )?;
-        for (t, g, a) in rows {
+        for r in rows {
+            let (t, g, a) = (r.t_ns, r.gyro_rad_s, r.accel_m_s2);
             writeln!(
                 w,
                 "{t},{:.17e},{:.17e},{:.17e},{:.17e},{:.17e},{:.17e}",
@@ -146,11 +151,11 @@ pub fn write_imu_csv(path: &Path, rows: &[(i64, Vector3<f64>, Vector3<f64>)]) ->
 ///
 /// # Errors
 /// I/O errors.
-pub fn write_orientation_csv(path: &Path, rows: &[(i64, UnitQuaternion<f64>)]) -> io::Result<()> {
+pub fn write_orientation_csv(path: &Path, rows: &[OrientationSample]) -> io::Result<()> {
     write_atomic(path, |w| {
         writeln!(w, "#timestamp [ns],q_w,q_x,q_y,q_z")?;
-        for (t, q) in rows {
-            let q = q.quaternion();
+        for r in rows {
+            let (t, q) = (r.t_ns, r.world_from_sensor.quaternion());
             writeln!(w, "{t},{:.17e},{:.17e},{:.17e},{:.17e}", q.w, q.i, q.j, q.k)?;
         }
         Ok(())
@@ -158,42 +163,54 @@ pub fn write_orientation_csv(path: &Path, rows: &[(i64, UnitQuaternion<f64>)]) -
 }
 
 /// `state_groundtruth_estimate0/data.csv` (EuRoC column order: p, q as w x y z, v, b_w, b_a).
+/// The optional columns are written as far as every row has them: 8, 11 or 17 columns.
 ///
 /// # Errors
 /// I/O errors.
-pub fn write_groundtruth_csv(path: &Path, rows: &[GroundTruthRow]) -> io::Result<()> {
+pub fn write_groundtruth_csv(path: &Path, rows: &[GroundTruthState]) -> io::Result<()> {
+    let with_v = rows.iter().all(|r| r.velocity_in_world_m_s.is_some());
+    let with_b = with_v
+        && rows
+            .iter()
+            .all(|r| r.gyro_bias_rad_s.is_some() && r.accel_bias_m_s2.is_some());
     write_atomic(path, |w| {
-        writeln!(
+        write!(
             w,
-            "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], \
-             v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], \
-             b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]"
+            "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []"
         )?;
+        if with_v {
+            write!(
+                w,
+                ", v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1]"
+            )?;
+        }
+        if with_b {
+            write!(
+                w,
+                ", b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], \
+                 b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]"
+            )?;
+        }
+        writeln!(w)?;
         for r in rows {
             let p = r.world_from_body.translation.vector;
             let q = r.world_from_body.rotation.quaternion();
-            let (v, bg, ba) = (r.velocity_m_s, r.gyro_bias_rad_s, r.accel_bias_m_s2);
-            writeln!(
+            write!(
                 w,
-                "{},{:.12},{:.12},{:.12},{:.15},{:.15},{:.15},{:.15},{:.12},{:.12},{:.12},{:.12e},{:.12e},{:.12e},{:.12e},{:.12e},{:.12e}",
-                r.t_ns,
-                p.x,
-                p.y,
-                p.z,
-                q.w,
-                q.i,
-                q.j,
-                q.k,
-                v.x,
-                v.y,
-                v.z,
-                bg.x,
-                bg.y,
-                bg.z,
-                ba.x,
-                ba.y,
-                ba.z
+                "{},{:.12},{:.12},{:.12},{:.15},{:.15},{:.15},{:.15}",
+                r.t_ns, p.x, p.y, p.z, q.w, q.i, q.j, q.k
             )?;
+            if let (true, Some(v)) = (with_v, r.velocity_in_world_m_s) {
+                write!(w, ",{:.12},{:.12},{:.12}", v.x, v.y, v.z)?;
+            }
+            if let (true, Some(bg), Some(ba)) = (with_b, r.gyro_bias_rad_s, r.accel_bias_m_s2) {
+                write!(
+                    w,
+                    ",{:.12e},{:.12e},{:.12e},{:.12e},{:.12e},{:.12e}",
+                    bg.x, bg.y, bg.z, ba.x, ba.y, ba.z
+                )?;
+            }
+            writeln!(w)?;
         }
         Ok(())
     })
