@@ -182,8 +182,13 @@ impl World {
                 expected: "0 < seconds <= 3600",
             });
         }
-        let motion =
-            DiverMotion::random(params.motion, &mut rng_for(params.seed, &[PURPOSE_MOTION]));
+        // The diver holds the rig so that cam0 looks straight down at the reef.
+        let mount = motion::mount_looking_down(&rig.calib.cameras[0].body_from_cam.rotation);
+        let motion = DiverMotion::random(
+            params.motion,
+            mount,
+            &mut rng_for(params.seed, &[PURPOSE_MOTION]),
+        );
         // The reef covers what any camera can see from anywhere on the path, with margin.
         let (mut lo, mut hi) = (
             Vector3::repeat(f64::INFINITY),
@@ -504,7 +509,7 @@ fn write_dive(
             (w[1].world_from_frame.translation.vector - w[0].world_from_frame.translation.vector)
                 .norm()
         })
-        .sum();
+        .fold(0.0, |a, b| a + b);
     for (name, poses) in [
         ("groundtruth.tum", &body_poses),
         ("groundtruth_cam0.tum", &cam0_poses),

@@ -6,7 +6,11 @@
 //! velocity, acceleration and body angular rate are exact, and so are the simulated IMU samples.
 //!
 //! Body angular rate for ZYX Euler angles (roll r, pitch p, yaw y):
-//! `w_body = [r' - y' sin p, p' cos r + y' cos p sin r, -p' sin r + y' cos p cos r]`.
+//! `w = [r' - y' sin p, p' cos r + y' cos p sin r, -p' sin r + y' cos p cos r]` in the
+//! diver's frame (x along the transect, z up); the rig is held in that frame with a fixed
+//! `mount` rotation, so `world_from_body = world_from_diver * mount` and
+//! `w_body = mount^-1 w`. [`mount_looking_down`] picks the mount that points cam0 straight down
+//! with the top of its image forward, whatever the rig's body frame.
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, RngExt};
@@ -88,6 +92,8 @@ pub struct BodyState {
 #[derive(Debug, Clone, PartialEq)]
 pub struct DiverMotion {
     pub params: MotionParams,
+    /// `diver_from_body`: how the rig's body frame is held.
+    pub mount: UnitQuaternion<f64>,
     surge: Vec<Harmonic>,
     sway: Vec<Harmonic>,
     heave: Vec<Harmonic>,
@@ -97,8 +103,8 @@ pub struct DiverMotion {
 }
 
 impl DiverMotion {
-    /// A trajectory drawn from `rng`.
-    pub fn random(params: MotionParams, rng: &mut impl Rng) -> Self {
+    /// A trajectory drawn from `rng`, the body held with `mount` (`diver_from_body`).
+    pub fn random(params: MotionParams, mount: UnitQuaternion<f64>, rng: &mut impl Rng) -> Self {
         let mut three = |amp: f64| {
             vec![
                 Harmonic::random(rng, amp * 0.7, (6.0, 11.0)),
@@ -114,6 +120,7 @@ impl DiverMotion {
             pitch: three(params.pitch_rad),
             yaw: three(params.yaw_rad),
             params,
+            mount,
         }
     }
 
@@ -132,14 +139,15 @@ impl DiverMotion {
         let [r, rd, _] = sum(&self.roll, t_s);
         let [p, pd, _] = sum(&self.pitch, t_s);
         let [y, yd, _] = sum(&self.yaw, t_s);
-        let rotation = UnitQuaternion::from_euler_angles(r, p, y);
+        let rotation = UnitQuaternion::from_euler_angles(r, p, y) * self.mount;
         let (sr, cr) = r.sin_cos();
         let (sp, cp) = p.sin_cos();
-        let rate = Vector3::new(
+        let rate_in_diver = Vector3::new(
             rd - yd * sp,
             pd * cr + yd * cp * sr,
             -pd * sr + yd * cp * cr,
         );
+        let rate = self.mount.inverse() * rate_in_diver;
         BodyState {
             world_from_body: Isometry3::from_parts(Translation3::from(position), rotation),
             velocity_in_world_m_s: velocity,
@@ -147,6 +155,18 @@ impl DiverMotion {
             angular_rate_in_body_rad_s: rate,
         }
     }
+}
+
+/// The mount (`diver_from_body`) that makes a camera with extrinsic `body_from_cam` look
+/// straight down (camera z = -world z) with the top of its image forward (camera -y = +x).
+pub fn mount_looking_down(body_from_cam: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    // Columns: the camera's x, y, z axes in the diver's frame.
+    let diver_from_cam = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+        0.0, -1.0, 0.0, //
+        -1.0, 0.0, 0.0, //
+        0.0, 0.0, -1.0,
+    ));
+    UnitQuaternion::from_rotation_matrix(&diver_from_cam) * body_from_cam.inverse()
 }
 
 #[cfg(test)]
@@ -157,7 +177,12 @@ mod tests {
 
     #[test]
     fn derivatives_match_finite_differences() {
-        let m = DiverMotion::random(MotionParams::default(), &mut ChaCha8Rng::seed_from_u64(4));
+        let mount = UnitQuaternion::from_euler_angles(0.3, -1.2, 2.0);
+        let m = DiverMotion::random(
+            MotionParams::default(),
+            mount,
+            &mut ChaCha8Rng::seed_from_u64(4),
+        );
         let h = 1e-4;
         for k in 0..50 {
             let t = k as f64 * 0.37;
@@ -178,5 +203,17 @@ mod tests {
                 s.angular_rate_in_body_rad_s
             );
         }
+    }
+
+    #[test]
+    fn mount_points_the_camera_down() {
+        let body_from_cam = UnitQuaternion::from_euler_angles(1.0, 0.2, -0.7);
+        let world_from_cam = mount_looking_down(&body_from_cam) * body_from_cam;
+        assert!((world_from_cam * Vector3::z() + Vector3::z()).norm() < 1e-12);
+        assert!((world_from_cam * -Vector3::y() - Vector3::x()).norm() < 1e-12);
+        // The AQUASENSOR body frame is already held level.
+        let rig = crate::rig::rigfile::Rig::load("aquasensor-v1").unwrap();
+        let mount = mount_looking_down(&rig.calib.cameras[0].body_from_cam.rotation);
+        assert!(mount.angle() < 1e-9);
     }
 }
