@@ -168,6 +168,7 @@ pub struct ImuReport {
     pub gyro_random_walk_rad_s2_sqrt_hz: f64,
     pub accel_noise_density_m_s2_sqrt_hz: f64,
     pub accel_random_walk_m_s3_sqrt_hz: f64,
+    pub orientation_noise_rad: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -419,6 +420,7 @@ fn calibration_report(calib: &Calibration) -> CalibrationReport {
             gyro_random_walk_rad_s2_sqrt_hz: i.noise.gyro_random_walk_rad_s2_sqrt_hz,
             accel_noise_density_m_s2_sqrt_hz: i.noise.accel_noise_density_m_s2_sqrt_hz,
             accel_random_walk_m_s3_sqrt_hz: i.noise.accel_random_walk_m_s3_sqrt_hz,
+            orientation_noise_rad: i.noise.orientation_noise_rad,
         }),
     }
 }
@@ -479,14 +481,22 @@ fn render_table(r: &Report) -> String {
                 );
             }
             if let Some(imu) = &c.imu {
-                let _ = writeln!(
-                    s,
-                    "  imu: {} {} Hz, gyro {:.3e} rad/s/sqrt(Hz), accel {:.3e} m/s^2/sqrt(Hz)",
-                    imu.kind,
-                    imu.rate_hz,
-                    imu.gyro_noise_density_rad_s_sqrt_hz,
-                    imu.accel_noise_density_m_s2_sqrt_hz
-                );
+                let _ = if imu.kind == "orientation" {
+                    writeln!(
+                        s,
+                        "  imu: orientation {} Hz, noise {:.3e} rad",
+                        imu.rate_hz, imu.orientation_noise_rad
+                    )
+                } else {
+                    writeln!(
+                        s,
+                        "  imu: {} {} Hz, gyro {:.3e} rad/s/sqrt(Hz), accel {:.3e} m/s^2/sqrt(Hz)",
+                        imu.kind,
+                        imu.rate_hz,
+                        imu.gyro_noise_density_rad_s_sqrt_hz,
+                        imu.accel_noise_density_m_s2_sqrt_hz
+                    )
+                };
             }
         }
         None if r.streams.iter().any(|st| st.kind == "image") => {

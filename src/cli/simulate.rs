@@ -51,6 +51,9 @@ pub fn rig_error(rig: &str, err: RigError) -> anyhow::Error {
 impl Args {
     pub fn run(&self) -> anyhow::Result<()> {
         let rig = Rig::load(&self.rig).map_err(|e| rig_error(&self.rig, e))?;
+        if self.out.exists() && !self.out.is_dir() {
+            return Err(bad_input(&self.out, "exists and is not a folder"));
+        }
         let params = SimParams {
             seconds: self.seconds,
             fps: self.fps,

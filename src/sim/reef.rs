@@ -56,6 +56,9 @@ struct Feature {
     seed: u64,
 }
 
+/// Texels per tile side of the albedo texture (a power of two).
+const TILE: usize = 8;
+
 /// Cells per culling block along each axis.
 pub const BLOCK_CELLS: usize = 16;
 
@@ -83,8 +86,10 @@ pub struct Reef {
     pub texel_m: f64,
     tx: usize,
     ty: usize,
-    /// Linear albedo in [0, 1], scaled to u8.
+    /// Linear albedo in [0, 1], scaled to u8, in tiles of `TILE` x `TILE` texels (see
+    /// [`Reef::texel_index`]) so that nearby texels share cache lines in every direction.
     albedo: Vec<[u8; 3]>,
+    tiles_x: usize,
 }
 
 const CORAL_PALETTE: [[f32; 3]; 6] = [
@@ -267,6 +272,12 @@ impl Generator {
     }
 }
 
+/// Index of texel `(i, j)` in the tiled layout.
+#[inline]
+fn texel_index(tiles_x: usize, i: usize, j: usize) -> usize {
+    (((j / TILE) * tiles_x + i / TILE) * TILE + j % TILE) * TILE + i % TILE
+}
+
 fn smoothstep(e0: f32, e1: f32, v: f32) -> f32 {
     let t = ((v - e0) / (e1 - e0)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
@@ -318,18 +329,26 @@ impl Reef {
         let texel = params.texel_m;
         let tx = ((x.1 - x.0) / texel).ceil() as usize + 1;
         let ty = ((y.1 - y.0) / texel).ceil() as usize + 1;
-        let albedo: Vec<[u8; 3]> = (0..ty)
+        let rows: Vec<Vec<[u8; 3]>> = (0..ty)
             .into_par_iter()
-            .flat_map_iter(|j| {
-                let gen_ = &gen_;
-                (0..tx).map(move |i| {
-                    let (px, py) = (x.0 + i as f64 * texel, y.0 + j as f64 * texel);
-                    let (_, material) = gen_.sample(px, py);
-                    gen_.albedo(px, py, material)
-                        .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-                })
+            .map(|j| {
+                (0..tx)
+                    .map(|i| {
+                        let (px, py) = (x.0 + i as f64 * texel, y.0 + j as f64 * texel);
+                        let (_, material) = gen_.sample(px, py);
+                        gen_.albedo(px, py, material)
+                            .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                    })
+                    .collect()
             })
             .collect();
+        let tiles_x = tx.div_ceil(TILE);
+        let mut albedo = vec![[0u8; 3]; tiles_x * ty.div_ceil(TILE) * TILE * TILE];
+        for (j, row) in rows.iter().enumerate() {
+            for (i, &c) in row.iter().enumerate() {
+                albedo[texel_index(tiles_x, i, j)] = c;
+            }
+        }
         Self {
             x0: x.0,
             y0: y.0,
@@ -345,6 +364,7 @@ impl Reef {
             tx,
             ty,
             albedo,
+            tiles_x,
         }
     }
 
@@ -420,13 +440,8 @@ impl Reef {
         let v = ((y - self.y0 as f32) * inv).clamp(0.0, (self.ty - 1) as f32);
         let (i, j) = ((u as usize).min(self.tx - 2), (v as usize).min(self.ty - 2));
         let (fu, fv) = (u - i as f32, v - j as f32);
-        let k = j * self.tx + i;
-        let (a, b, c, d) = (
-            self.albedo[k],
-            self.albedo[k + 1],
-            self.albedo[k + self.tx],
-            self.albedo[k + self.tx + 1],
-        );
+        let t = |i: usize, j: usize| self.albedo[texel_index(self.tiles_x, i, j)];
+        let (a, b, c, d) = (t(i, j), t(i + 1, j), t(i, j + 1), t(i + 1, j + 1));
         std::array::from_fn(|k| {
             let top = f32::from(a[k]) + fu * (f32::from(b[k]) - f32::from(a[k]));
             let bot = f32::from(c[k]) + fu * (f32::from(d[k]) - f32::from(c[k]));
