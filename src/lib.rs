@@ -15,3 +15,4 @@ pub mod geometry;
 pub mod io;
 pub mod rig;
 pub mod sim;
+pub mod stereo;
