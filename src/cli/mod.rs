@@ -6,6 +6,7 @@
 
 pub mod inspect;
 pub mod simulate;
+pub mod stereo;
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -26,6 +27,8 @@ pub enum Command {
     /// Write a synthetic reef dive with exact ground truth (EuRoC/ASL folder).
     #[command(allow_negative_numbers = true)]
     Simulate(simulate::Args),
+    /// One disparity map of the first image of a pair (PFM or 16-bit PNG).
+    Stereo(stereo::Args),
     /// Tell what a recording holds: streams, counts, rates, image sizes and encodings, gaps.
     Inspect(inspect::Args),
 }
@@ -76,6 +79,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match &cli.command {
         Command::Simulate(args) => args.run(),
         Command::Inspect(args) => args.run(),
+        Command::Stereo(args) => args.run(),
     }
 }
 

@@ -2,5 +2,6 @@
 
 pub mod atomic;
 pub mod euroc;
+pub mod pfm;
 pub mod ply;
 pub mod tum;

@@ -1,1 +1,773 @@
-//! Disparity (placeholder).
+//! Dense disparity by coarse-to-fine block matching (the AQUASENSOR fast path, after Mulligan,
+//! Isler and Daniilidis, "Trinocular stereo: a real-time algorithm and its evaluation", 2002).
+//!
+//! 1. An image pyramid of 2x2 box averages, `levels` deep.
+//! 2. At the coarsest level every disparity of the (scaled) range is searched: the sum of
+//!    absolute differences (SAD) over a `(2r+1)²` window, computed for each disparity with a
+//!    running box filter (O(1) per pixel per disparity, not per window pixel). The same cost
+//!    volume, read diagonally, gives the right-to-left disparities; pixels whose two disparities
+//!    disagree by more than `lr_tolerance_px` form the occlusion map. Texture (windowed
+//!    horizontal gradient) and uniqueness (best against the best non-adjacent cost) also
+//!    invalidate.
+//! 3. At each finer level the disparity is doubled and up-sampled to a per-pixel prediction
+//!    `p(x, y)` (two of them: the smallest and the largest among the 3x3 parents, so that pixels
+//!    at depth edges can take either side); the right image is read at `x - p(x, y) - delta` for the few offsets
+//!    `delta` in `-refine_radius..=refine_radius` (a window around the predicted surface, which
+//!    follows slanted surfaces), SAD over the window again by box filters, and the best offset
+//!    refines the prediction. The occlusion map is carried up with it.
+//! 4. Sub-pixel: the equiangular (symmetric V) fit through the costs at the best disparity and
+//!    its two neighbours, which unlike a parabola is unbiased for SAD.
+//!
+//! Conventions as in [`super`]: reference (left) pixel `(x, y)` matches `(x - d, y)`.
+//! Every step is integer arithmetic up to the final parabola, so the rayon-parallel rows give
+//! the result of a serial run bit for bit.
+
+use image::GrayImage;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::DisparityMap;
+
+/// Which matcher computes the map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DisparityMode {
+    /// Pyramid SAD block matching (this module): fastest.
+    #[default]
+    Fast,
+    /// Census + semi-global matching: most accurate.
+    Quality,
+}
+
+/// Parameters of the block matcher.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DisparityParams {
+    pub mode: DisparityMode,
+    /// Smallest disparity searched, in full-resolution pixels.
+    pub min_disparity: i32,
+    /// Number of disparities searched: `min_disparity .. min_disparity + num_disparities`.
+    pub num_disparities: u32,
+    /// Half width of the SAD window: `(2r+1)²` pixels.
+    pub window_radius: u32,
+    /// Pyramid levels above full resolution; `None`: until the coarsest range is at most 16.
+    pub levels: Option<u32>,
+    /// Offsets searched around the up-sampled prediction at each finer level.
+    pub refine_radius: u32,
+    /// Left-right check tolerance at the coarsest level (coarse pixels).
+    pub lr_tolerance_px: f32,
+    /// The best cost must be below `(1 - uniqueness)` times the best non-adjacent one (0: off;
+    /// on Middlebury even 0.02 drops a tenth of the pixels, most of them right).
+    pub uniqueness: f32,
+    /// Mean absolute horizontal gradient in the window below which a pixel is untextured
+    /// (0: off; the left-right check already rejects most ambiguous windows).
+    pub min_texture: f32,
+    pub subpixel: bool,
+}
+
+impl Default for DisparityParams {
+    fn default() -> Self {
+        Self {
+            mode: DisparityMode::Fast,
+            min_disparity: 0,
+            num_disparities: 64,
+            window_radius: 3,
+            levels: None,
+            refine_radius: 2,
+            lr_tolerance_px: 1.0,
+            uniqueness: 0.0,
+            min_texture: 0.0,
+            subpixel: true,
+        }
+    }
+}
+
+/// Errors of disparity computation.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DisparityError {
+    #[error("images differ in size: {left_w}x{left_h} and {right_w}x{right_h}")]
+    SizeMismatch {
+        left_w: u32,
+        left_h: u32,
+        right_w: u32,
+        right_h: u32,
+    },
+    #[error(
+        "image {width}x{height} is too small for a {window}x{window} window at {levels} pyramid levels"
+    )]
+    TooSmall {
+        width: u32,
+        height: u32,
+        window: u32,
+        levels: u32,
+    },
+    #[error("num_disparities must be at least 1, got {num_disparities}")]
+    NoDisparities { num_disparities: u32 },
+    #[error("{0}")]
+    Quality(String),
+}
+
+/// A gray plane at one pyramid level.
+#[derive(Debug, Clone)]
+struct Plane {
+    w: usize,
+    h: usize,
+    px: Vec<u8>,
+}
+
+impl Plane {
+    fn from_image(img: &GrayImage) -> Self {
+        Self {
+            w: img.width() as usize,
+            h: img.height() as usize,
+            px: img.as_raw().clone(),
+        }
+    }
+
+    fn half(&self) -> Self {
+        let (w, h) = (self.w / 2, self.h / 2);
+        let mut px = vec![0u8; w * h];
+        px.par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(y, row)| {
+                let (a, b) = (&self.px[2 * y * self.w..], &self.px[(2 * y + 1) * self.w..]);
+                for (x, out) in row.iter_mut().enumerate() {
+                    let s = u16::from(a[2 * x])
+                        + u16::from(a[2 * x + 1])
+                        + u16::from(b[2 * x])
+                        + u16::from(b[2 * x + 1]);
+                    *out = ((s + 2) / 4) as u8;
+                }
+            });
+        Self { w, h, px }
+    }
+}
+
+/// Rows per parallel band.
+const BAND_ROWS: usize = 32;
+
+/// Window sums over `(2r+1)²` for rows `y0..y1` of a `w x h` image and `n` candidates (the
+/// window clipped at the image borders, the same for every candidate of a pixel, so costs stay
+/// comparable). `diff(c, y, row)` writes candidate `c`'s per-pixel cost of image row `y`.
+/// Running sums down the columns and along the rows make it O(1) per pixel and candidate.
+/// Returns `[c][y - y0][x]`.
+fn band_costs(
+    w: usize,
+    h: usize,
+    r: usize,
+    y0: usize,
+    y1: usize,
+    n: usize,
+    diff: &(impl Fn(usize, usize, &mut [u16]) + Sync),
+) -> Vec<u32> {
+    let rows = y1 - y0;
+    let mut out = vec![0u32; n * rows * w];
+    let mut col = vec![0u32; w];
+    let mut line = vec![0u16; w];
+    for c in 0..n {
+        col.iter_mut().for_each(|v| *v = 0);
+        for y in y0.saturating_sub(r)..=(y0 + r).min(h - 1) {
+            diff(c, y, &mut line);
+            for (a, &b) in col.iter_mut().zip(&line) {
+                *a += u32::from(b);
+            }
+        }
+        for y in y0..y1 {
+            let dst = &mut out[(c * rows + y - y0) * w..(c * rows + y - y0 + 1) * w];
+            let mut acc: u32 = col[..=r.min(w - 1)].iter().sum();
+            for x in 0..w {
+                dst[x] = acc;
+                if x + r + 1 < w {
+                    acc += col[x + r + 1];
+                }
+                if x >= r {
+                    acc -= col[x - r];
+                }
+            }
+            if y + r + 1 < h {
+                diff(c, y + r + 1, &mut line);
+                for (a, &b) in col.iter_mut().zip(&line) {
+                    *a += u32::from(b);
+                }
+            }
+            if y >= r {
+                diff(c, y - r, &mut line);
+                for (a, &b) in col.iter_mut().zip(&line) {
+                    *a -= u32::from(b);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The bands `(y0, y1)` covering `h` rows.
+fn bands(h: usize) -> Vec<(usize, usize)> {
+    (0..h.div_ceil(BAND_ROWS))
+        .map(|b| (b * BAND_ROWS, ((b + 1) * BAND_ROWS).min(h)))
+        .collect()
+}
+
+/// Absolute differences of row `y` of `left` against `right` shifted by `shift(x)`.
+#[inline]
+fn abs_diff_row(
+    left: &Plane,
+    right: &Plane,
+    y: usize,
+    out: &mut [u16],
+    shift: impl Fn(usize) -> i32,
+) {
+    let w = left.w;
+    let (l, rr) = (&left.px[y * w..(y + 1) * w], &right.px[y * w..(y + 1) * w]);
+    for (x, o) in out.iter_mut().enumerate() {
+        let xr = x as i32 - shift(x);
+        *o = if xr >= 0 && (xr as usize) < w {
+            u16::from(l[x].abs_diff(rr[xr as usize]))
+        } else {
+            OUT_OF_IMAGE
+        };
+    }
+}
+
+/// Cost of a pixel whose match falls outside the other image.
+const OUT_OF_IMAGE: u16 = 64;
+
+/// Coarsest level: full search, with left-right check, texture and uniqueness.
+fn full_search(
+    left: &Plane,
+    right: &Plane,
+    d_min: i32,
+    n_d: usize,
+    params: &DisparityParams,
+) -> Vec<f32> {
+    let (w, h) = (left.w, left.h);
+    let r = params.window_radius as usize;
+    let diff = |k: usize, y: usize, out: &mut [u16]| {
+        abs_diff_row(left, right, y, out, |_| d_min + k as i32)
+    };
+    // The whole (small) volume, [k][y][x]: the right-to-left search reads it diagonally.
+    let parts: Vec<Vec<u32>> = bands(h)
+        .into_par_iter()
+        .map(|(y0, y1)| band_costs(w, h, r, y0, y1, n_d, &diff))
+        .collect();
+    let mut volume = vec![0u32; n_d * w * h];
+    for ((y0, y1), part) in bands(h).into_iter().zip(&parts) {
+        let rows = y1 - y0;
+        for k in 0..n_d {
+            volume[(k * h + y0) * w..(k * h + y1) * w]
+                .copy_from_slice(&part[k * rows * w..(k + 1) * rows * w]);
+        }
+    }
+    drop(parts);
+    let texture = texture_map(left, r);
+    let window_px = ((2 * r + 1) * (2 * r + 1)) as f32;
+    let cost = |k: usize, i: usize| volume[k * w * h + i];
+    // Right-to-left winners: right pixel xr matches left pixel xr + d.
+    let right_best: Vec<i32> = (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let mut best = (u32::MAX, -1);
+            for k in 0..n_d {
+                let xl = x as i32 + d_min + k as i32;
+                if xl >= 0 && (xl as usize) < w {
+                    let c = cost(k, y * w + xl as usize);
+                    if c < best.0 {
+                        best = (c, k as i32);
+                    }
+                }
+            }
+            best.1
+        })
+        .collect();
+    (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let mut best = (u32::MAX, 0usize);
+            for k in 0..n_d {
+                let c = cost(k, i);
+                if c < best.0 {
+                    best = (c, k);
+                }
+            }
+            let (c_best, k) = best;
+            let second = (0..n_d)
+                .filter(|&j| j + 1 < k || j > k + 1)
+                .map(|j| cost(j, i))
+                .min()
+                .unwrap_or(u32::MAX);
+            if (c_best as f32) > (1.0 - params.uniqueness) * second as f32 {
+                return f32::INFINITY;
+            }
+            if texture[i] < params.min_texture * window_px {
+                return f32::INFINITY;
+            }
+            let d = d_min + k as i32;
+            let xr = x as i32 - d;
+            if xr < 0 || xr as usize >= w {
+                return f32::INFINITY;
+            }
+            let back = right_best[y * w + xr as usize];
+            if back < 0 || ((back - k as i32).abs() as f32) > params.lr_tolerance_px {
+                return f32::INFINITY;
+            }
+            let sub = if params.subpixel && k > 0 && k + 1 < n_d {
+                equiangular(cost(k - 1, i), c_best, cost(k + 1, i))
+            } else {
+                0.0
+            };
+            d as f32 + sub
+        })
+        .collect()
+}
+
+/// Windowed sum of absolute horizontal gradients of the reference image.
+fn texture_map(img: &Plane, r: usize) -> Vec<f32> {
+    let (w, h) = (img.w, img.h);
+    let grad = |_: usize, y: usize, out: &mut [u16]| {
+        let row = &img.px[y * w..(y + 1) * w];
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = u16::from(row[x.saturating_sub(1)].abs_diff(row[(x + 1).min(w - 1)])) / 2;
+        }
+    };
+    bands(h)
+        .into_par_iter()
+        .flat_map_iter(|(y0, y1)| {
+            band_costs(w, h, r, y0, y1, 1, &grad)
+                .into_iter()
+                .map(|v| v as f32)
+        })
+        .collect()
+}
+
+/// The disparity of the level above, with its size.
+struct Level<'a> {
+    disparity: &'a [f32],
+    width: usize,
+    height: usize,
+}
+
+/// Finer level: refine a prediction from the level above.
+fn refine(
+    left: &Plane,
+    right: &Plane,
+    coarse: &Level<'_>,
+    range: (i32, i32),
+    params: &DisparityParams,
+) -> Vec<f32> {
+    let (coarse, cw, ch) = (coarse.disparity, coarse.width, coarse.height);
+    let (d_lo, d_hi) = range;
+    let (w, h) = (left.w, left.h);
+    let r = params.window_radius as usize;
+    let rr = params.refine_radius as i32;
+    // Prediction: twice the coarse disparity at the parent pixel; invalid parents take the
+    // nearest valid disparity on their row for the search, and stay invalid.
+    let mut filled = coarse.to_vec();
+    for row in filled.chunks_mut(cw) {
+        fill_row(row);
+    }
+    let parent = |x: usize, y: usize| ((x / 2).min(cw - 1), (y / 2).min(ch - 1));
+    // Two hypotheses per pixel: the smallest and the largest doubled disparity among the 3x3
+    // parents, so that a pixel next to a depth edge can take either side's surface (a single
+    // parent would drag the background's disparity over the foreground's edge, or back).
+    let hypotheses: [Vec<i32>; 2] = {
+        let mut lo = vec![d_lo; w * h];
+        let mut hi = vec![d_lo; w * h];
+        lo.par_chunks_mut(w)
+            .zip(hi.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, (lo, hi))| {
+                for x in 0..w {
+                    let (px, py) = parent(x, y);
+                    let (mut a, mut b) = (f32::INFINITY, f32::NEG_INFINITY);
+                    for yy in py.saturating_sub(1)..=(py + 1).min(ch - 1) {
+                        for xx in px.saturating_sub(1)..=(px + 1).min(cw - 1) {
+                            let d = filled[yy * cw + xx];
+                            if d.is_finite() {
+                                a = a.min(d);
+                                b = b.max(d);
+                            }
+                        }
+                    }
+                    if a.is_finite() {
+                        lo[x] = (2.0 * a).round() as i32;
+                        hi[x] = (2.0 * b).round() as i32;
+                    }
+                }
+            });
+        [lo, hi]
+    };
+    let n_o = (2 * rr + 1) as usize;
+    let n_c = 2 * n_o;
+    let diff = |c: usize, y: usize, out: &mut [u16]| {
+        let (hyp, delta) = (c / n_o, (c % n_o) as i32 - rr);
+        let p = &hypotheses[hyp][y * w..(y + 1) * w];
+        abs_diff_row(left, right, y, out, |x| p[x] + delta);
+    };
+    bands(h)
+        .into_par_iter()
+        .flat_map_iter(|(y0, y1)| {
+            let rows = y1 - y0;
+            let costs = band_costs(w, h, r, y0, y1, n_c, &diff);
+            let hypotheses = &hypotheses;
+            (y0 * w..y1 * w).map(move |i| {
+                let (x, y) = (i % w, i / w);
+                let (px, py) = parent(x, y);
+                if !coarse[py * cw + px].is_finite() {
+                    return f32::INFINITY;
+                }
+                let cost = |c: usize| costs[(c * rows + y - y0) * w + x];
+                let (mut best, mut cb) = (u32::MAX, 0);
+                for c in 0..n_c {
+                    if cost(c) < best {
+                        best = cost(c);
+                        cb = c;
+                    }
+                }
+                let (hyp, kb) = (cb / n_o, cb % n_o);
+                let d = hypotheses[hyp][i] + kb as i32 - rr;
+                if d < d_lo || d > d_hi || x as i32 - d < 0 {
+                    return f32::INFINITY;
+                }
+                let sub = if params.subpixel && kb > 0 && kb + 1 < n_o {
+                    equiangular(cost(cb - 1), best, cost(cb + 1))
+                } else {
+                    0.0
+                };
+                d as f32 + sub
+            })
+        })
+        .collect()
+}
+
+/// Offset of the minimum of the symmetric V through `(−1, a)`, `(0, b)`, `(1, c)` (the
+/// equiangular fit, unbiased for SAD costs, whose minimum is a V rather than a parabola).
+#[inline]
+fn equiangular(a: u32, b: u32, c: u32) -> f32 {
+    let (a, b, c) = (a as f32, b as f32, c as f32);
+    let den = 2.0 * (a.max(c) - b);
+    if den <= 0.0 {
+        return 0.0;
+    }
+    ((a - c) / den).clamp(-0.5, 0.5)
+}
+
+/// Replace invalid values by the nearest valid one on the row (left or right).
+fn fill_row(row: &mut [f32]) {
+    let n = row.len();
+    let mut last = f32::INFINITY;
+    let mut left_fill = vec![f32::INFINITY; n];
+    for (i, v) in row.iter().enumerate() {
+        if v.is_finite() {
+            last = *v;
+        }
+        left_fill[i] = last;
+    }
+    let mut next = f32::INFINITY;
+    for i in (0..n).rev() {
+        if row[i].is_finite() {
+            next = row[i];
+        } else {
+            // The background (smaller disparity) side: occlusions belong to it.
+            row[i] = match (left_fill[i].is_finite(), next.is_finite()) {
+                (true, true) => left_fill[i].min(next),
+                (true, false) => left_fill[i],
+                (false, true) => next,
+                _ => f32::INFINITY,
+            };
+        }
+    }
+}
+
+/// Pyramid levels for a parameter set: explicit, or until the range is at most 16.
+pub fn pyramid_levels(params: &DisparityParams) -> u32 {
+    params.levels.unwrap_or_else(|| {
+        let mut levels = 0;
+        while (params.num_disparities >> levels) > 16 {
+            levels += 1;
+        }
+        levels
+    })
+}
+
+/// Disparity of `left` against `right` (a rectified horizontal pair) by coarse-to-fine block
+/// matching.
+///
+/// # Errors
+/// [`DisparityError`] for images of different sizes, an empty range, or images too small for
+/// the window at the coarsest level.
+pub fn block_match(
+    left: &GrayImage,
+    right: &GrayImage,
+    params: &DisparityParams,
+) -> Result<DisparityMap, DisparityError> {
+    if left.dimensions() != right.dimensions() {
+        return Err(DisparityError::SizeMismatch {
+            left_w: left.width(),
+            left_h: left.height(),
+            right_w: right.width(),
+            right_h: right.height(),
+        });
+    }
+    if params.num_disparities == 0 {
+        return Err(DisparityError::NoDisparities {
+            num_disparities: params.num_disparities,
+        });
+    }
+    let levels = pyramid_levels(params);
+    let window = 2 * params.window_radius + 1;
+    if (left.width() >> levels) < window * 2 || (left.height() >> levels) < window * 2 {
+        return Err(DisparityError::TooSmall {
+            width: left.width(),
+            height: left.height(),
+            window,
+            levels,
+        });
+    }
+    let mut lp = vec![Plane::from_image(left)];
+    let mut rp = vec![Plane::from_image(right)];
+    for _ in 0..levels {
+        let (l, r) = (lp[lp.len() - 1].half(), rp[rp.len() - 1].half());
+        lp.push(l);
+        rp.push(r);
+    }
+    let scale = 1i32 << levels;
+    let d_min_c = params.min_disparity.div_euclid(scale);
+    let d_max_full = params.min_disparity + params.num_disparities as i32 - 1;
+    let n_c = (d_max_full.div_euclid(scale) - d_min_c + 1) as usize;
+    let top = levels as usize;
+    let mut disp = full_search(&lp[top], &rp[top], d_min_c, n_c, params);
+    for level in (0..top).rev() {
+        let s = 1i32 << level;
+        let (d_lo, d_hi) = (
+            params.min_disparity.div_euclid(s),
+            d_max_full.div_euclid(s) + 1,
+        );
+        let coarse = Level {
+            disparity: &disp,
+            width: lp[level + 1].w,
+            height: lp[level + 1].h,
+        };
+        disp = refine(&lp[level], &rp[level], &coarse, (d_lo, d_hi), params);
+    }
+    Ok(DisparityMap {
+        width: left.width() as usize,
+        height: left.height() as usize,
+        data: disp,
+    })
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use rand::rngs::ChaCha8Rng;
+    use rand::{RngExt, SeedableRng};
+
+    /// A smooth random texture (blurred noise) of `w x h`.
+    pub(crate) fn texture(w: u32, h: u32, seed: u64) -> Vec<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let noise: Vec<f32> = (0..w * h).map(|_| rng.random_range(0.0..255.0)).collect();
+        // Two passes of a 3x3 box blur keep detail at the 3-5 px scale.
+        let mut img = noise;
+        for _ in 0..2 {
+            let mut out = img.clone();
+            for y in 1..h as usize - 1 {
+                for x in 1..w as usize - 1 {
+                    let mut s = 0.0;
+                    for dy in 0..3 {
+                        for dx in 0..3 {
+                            s += img[(y + dy - 1) * w as usize + x + dx - 1];
+                        }
+                    }
+                    out[y * w as usize + x] = s / 9.0;
+                }
+            }
+            img = out;
+        }
+        let (lo, hi) = img
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        img.iter().map(|v| (v - lo) / (hi - lo) * 255.0).collect()
+    }
+
+    /// Sample a float image at `(x, y)` bilinearly (clamped).
+    fn sample(img: &[f32], w: u32, h: u32, x: f32, y: f32) -> f32 {
+        let x = x.clamp(0.0, w as f32 - 1.001);
+        let y = y.clamp(0.0, h as f32 - 1.001);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let p = |xx: usize, yy: usize| img[yy * w as usize + xx];
+        let top = p(x0, y0) * (1.0 - fx) + p(x0 + 1, y0) * fx;
+        let bot = p(x0, y0 + 1) * (1.0 - fx) + p(x0 + 1, y0 + 1) * fx;
+        top * (1.0 - fy) + bot * fy
+    }
+
+    /// A pair with disparity `d(x, y)`: the right image is the left one read at `x + d`.
+    pub(crate) fn pair(
+        w: u32,
+        h: u32,
+        disparity: impl Fn(f32, f32) -> f32,
+        seed: u64,
+    ) -> (GrayImage, GrayImage) {
+        // The scene texture lives in right-image coordinates; the left image sees it shifted.
+        let tex = texture(w + 80, h, seed);
+        let left = GrayImage::from_fn(w, h, |x, y| {
+            let d = disparity(x as f32, y as f32);
+            image::Luma([sample(&tex, w + 80, h, x as f32 - d + 40.0, y as f32).round() as u8])
+        });
+        let right = GrayImage::from_fn(w, h, |x, y| {
+            image::Luma([sample(&tex, w + 80, h, x as f32 + 40.0, y as f32).round() as u8])
+        });
+        (left, right)
+    }
+
+    fn mean_error(
+        map: &DisparityMap,
+        truth: impl Fn(f32, f32) -> f32,
+        margin: usize,
+    ) -> (f64, f64) {
+        let (mut sum, mut n, mut total) = (0.0, 0usize, 0usize);
+        for y in margin..map.height - margin {
+            for x in margin + 40..map.width - margin {
+                total += 1;
+                if let Some(d) = map.get(x, y) {
+                    sum += f64::from((d - truth(x as f32, y as f32)).abs());
+                    n += 1;
+                }
+            }
+        }
+        (sum / n.max(1) as f64, n as f64 / total as f64)
+    }
+
+    #[test]
+    fn constant_shift_is_recovered() {
+        let (l, r) = pair(320, 240, |_, _| 17.0, 1);
+        let map = block_match(&l, &r, &DisparityParams::default()).unwrap();
+        let (err, valid) = mean_error(&map, |_, _| 17.0, 8);
+        assert!(err < 0.1, "mean error {err}");
+        assert!(valid > 0.95, "valid {valid}");
+    }
+
+    #[test]
+    fn planar_subpixel_disparity_is_recovered() {
+        let plane = |x: f32, y: f32| 10.3 + 0.05 * x + 0.02 * y;
+        let (l, r) = pair(320, 240, plane, 2);
+        let map = block_match(&l, &r, &DisparityParams::default()).unwrap();
+        let (err, valid) = mean_error(&map, plane, 8);
+        assert!(err < 0.1, "mean error {err}");
+        assert!(valid > 0.9, "valid {valid}");
+    }
+
+    #[test]
+    fn occluded_strip_is_invalidated() {
+        // A foreground square at disparity 30 over a background at 10: the background strip
+        // left of the square, seen only by the left camera, must not get a confident value.
+        let depth = |x: f32, y: f32| {
+            if (120.0..200.0).contains(&x) && (80.0..160.0).contains(&y) {
+                30.0
+            } else {
+                10.0
+            }
+        };
+        let (l, r) = pair(320, 240, depth, 3);
+        let map = block_match(&l, &r, &DisparityParams::default()).unwrap();
+        let (mut wrong, mut valid, mut seen) = (0, 0, 0);
+        for y in 90..150 {
+            for x in 125..195 {
+                seen += 1;
+                if let Some(d) = map.get(x, y) {
+                    valid += 1;
+                    if (d - 30.0).abs() > 1.0 {
+                        wrong += 1;
+                    }
+                }
+            }
+        }
+        // The coarse level's occlusion map costs a band about one coarse window wide at the
+        // left edge; what is kept is right.
+        assert!(
+            wrong * 100 < seen,
+            "foreground: {wrong} of {seen} confidently wrong"
+        );
+        assert!(
+            valid * 100 > seen * 75,
+            "foreground: {valid} of {seen} valid"
+        );
+        // Left of the square the background is hidden from the right camera over 20 px.
+        let (mut confident_wrong, mut strip) = (0, 0);
+        for y in 90..150 {
+            for x in 100..120 {
+                strip += 1;
+                if map.get(x, y).is_some_and(|d| (d - 10.0).abs() > 2.0) {
+                    confident_wrong += 1;
+                }
+            }
+        }
+        assert!(
+            confident_wrong * 20 < strip,
+            "{confident_wrong} of {strip} occluded pixels with a wrong disparity"
+        );
+    }
+
+    #[test]
+    fn parallel_equals_serial() {
+        let (l, r) = pair(200, 150, |x, _| 8.0 + 0.03 * x, 4);
+        let a = block_match(&l, &r, &DisparityParams::default()).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let b = pool.install(|| block_match(&l, &r, &DisparityParams::default()).unwrap());
+        assert_eq!(
+            a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            b.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn band_costs_equal_naive_window_sums() {
+        let (w, h, r) = (23, 77, 3);
+        let src: Vec<u16> = (0..w * h).map(|i| ((i * 37) % 101) as u16).collect();
+        let row =
+            |_: usize, y: usize, out: &mut [u16]| out.copy_from_slice(&src[y * w..(y + 1) * w]);
+        let fast: Vec<u32> = bands(h)
+            .into_iter()
+            .flat_map(|(y0, y1)| band_costs(w, h, r, y0, y1, 1, &row))
+            .collect();
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0;
+                for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+                    for xx in x.saturating_sub(r)..=(x + r).min(w - 1) {
+                        s += u32::from(src[yy * w + xx]);
+                    }
+                }
+                assert_eq!(fast[y * w + x], s, "({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let a = GrayImage::new(64, 48);
+        let b = GrayImage::new(63, 48);
+        assert!(matches!(
+            block_match(&a, &b, &DisparityParams::default()),
+            Err(DisparityError::SizeMismatch { .. })
+        ));
+        let p = DisparityParams {
+            num_disparities: 0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            block_match(&a, &a, &p),
+            Err(DisparityError::NoDisparities { .. })
+        ));
+        let tiny = GrayImage::new(20, 20);
+        assert!(matches!(
+            block_match(&tiny, &tiny, &DisparityParams::default()),
+            Err(DisparityError::TooSmall { .. })
+        ));
+    }
+}

@@ -7,6 +7,11 @@
 //! `Z = f b / d` with `f` the rectified focal length in pixels and `b` the baseline.
 
 pub mod disparity;
+pub mod eval;
+
+use image::GrayImage;
+
+use disparity::{DisparityError, DisparityMode, DisparityParams};
 
 /// A dense disparity map of the reference image; invalid pixels hold `f32::INFINITY` (as PFM
 /// files from reefmap do).
@@ -44,5 +49,22 @@ impl DisparityMap {
             return 0.0;
         }
         self.data.iter().filter(|d| d.is_finite()).count() as f64 / self.data.len() as f64
+    }
+}
+
+/// Disparity of a rectified horizontal pair with the matcher `params.mode` selects.
+///
+/// # Errors
+/// [`DisparityError`] for mismatched or too small images and empty ranges.
+pub fn compute_disparity(
+    left: &GrayImage,
+    right: &GrayImage,
+    params: &DisparityParams,
+) -> Result<DisparityMap, DisparityError> {
+    match params.mode {
+        DisparityMode::Fast => disparity::block_match(left, right, params),
+        DisparityMode::Quality => Err(DisparityError::Quality(
+            "the quality matcher is not built yet".into(),
+        )),
     }
 }
