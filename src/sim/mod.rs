@@ -15,6 +15,7 @@ pub mod fauna;
 pub mod imu;
 pub mod motion;
 pub mod noise;
+pub mod pair;
 pub mod reef;
 pub mod render;
 

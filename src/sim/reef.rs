@@ -242,7 +242,7 @@ impl Generator {
             Material::Sand => {
                 let broad = 0.88 + 0.12 * fbm(s ^ 2, x, y, 0.3, 3, 0.5);
                 let mid = 0.92 + 0.08 * fbm(s ^ 3, x, y, 0.02, 2, 0.5);
-                let grain = smoothstep(0.25, 0.6, value_noise(s ^ 4, x / 0.0035, y / 0.0035));
+                let grain = smoothstep(0.25, 0.6, value_noise(s ^ 4, x / 0.005, y / 0.005));
                 let fine = 1.0 - 0.38 * grain;
                 let k = broad * mid * fine;
                 [0.72 * k, 0.66 * k, 0.52 * k]
@@ -250,21 +250,24 @@ impl Generator {
             Material::Rock => {
                 let k = 0.65 + 0.35 * fbm(s ^ 5, x, y, 0.08, 5, 0.6);
                 let algae = smoothstep(0.1, 0.45, fbm(s ^ 6, x, y, 0.25, 3, 0.5));
-                let speck = 0.85 + 0.15 * value_noise(s ^ 7, x / 0.004, y / 0.004);
+                let speck = 0.85 + 0.15 * value_noise(s ^ 7, x / 0.006, y / 0.006);
                 let base = [0.42 * k, 0.40 * k, 0.36 * k];
                 let green = [0.30 * k, 0.44 * k, 0.22 * k];
                 std::array::from_fn(|c| speck * (base[c] + algae * (green[c] - base[c])))
             }
             Material::Coral(k) => {
                 let p = CORAL_PALETTE[usize::from(k) % CORAL_PALETTE.len()];
-                let wx = x + 0.004 * f64::from(value_noise(s ^ 8, x / 0.02, y / 0.02));
-                let wy = y + 0.004 * f64::from(value_noise(s ^ 9, x / 0.02, y / 0.02));
-                let period = 0.009;
-                let cell =
+                let wx = x + 0.006 * f64::from(value_noise(s ^ 8, x / 0.02, y / 0.02));
+                let wy = y + 0.006 * f64::from(value_noise(s ^ 9, x / 0.02, y / 0.02));
+                // Polyps: a jittered lattice (period 12 mm, warped) mixed with non-periodic
+                // blotches at the 5-8 mm scale, so the texture repeats only loosely, as coral does.
+                let period = 0.012;
+                let lattice =
                     (0.5 + 0.5
                         * (std::f64::consts::TAU * wx / period).cos()
                         * (std::f64::consts::TAU * wy / period).cos()) as f32;
-                let polyp = 0.5 + 0.5 * cell;
+                let blotch = smoothstep(-0.2, 0.4, value_noise(s ^ 11, x / 0.0065, y / 0.0065));
+                let polyp = 0.45 + 0.3 * lattice + 0.25 * blotch;
                 let var = 0.75 + 0.25 * fbm(s ^ 10, x, y, 0.05, 4, 0.6);
                 p.map(|v| v * polyp * var)
             }
