@@ -101,10 +101,14 @@ pub enum DisparityError {
         window: u32,
         levels: u32,
     },
+    #[error("window_radius {window_radius} is above the largest supported, {max}")]
+    WindowTooLarge { window_radius: u32, max: u32 },
     #[error("num_disparities must be at least 1, got {num_disparities}")]
     NoDisparities { num_disparities: u32 },
     #[error("{0}")]
     Quality(String),
+    #[error("{0}")]
+    Partners(String),
 }
 
 /// A gray plane at one pyramid level.
@@ -143,6 +147,9 @@ impl Plane {
     }
 }
 
+/// Largest window half width: keeps window sums of 8-bit differences inside `u16`.
+pub const MAX_WINDOW_RADIUS: u32 = 7;
+
 /// Rows per parallel band.
 const BAND_ROWS: usize = 32;
 
@@ -150,6 +157,7 @@ const BAND_ROWS: usize = 32;
 /// window clipped at the image borders, the same for every candidate of a pixel, so costs stay
 /// comparable). `diff(c, y, row)` writes candidate `c`'s per-pixel cost of image row `y`.
 /// Running sums down the columns and along the rows make it O(1) per pixel and candidate.
+/// Sums fit `u16`: at most `(2r+1)² * 255` with `r <= MAX_WINDOW_RADIUS`.
 /// Returns `[c][y - y0][x]`.
 fn band_costs(
     w: usize,
@@ -159,22 +167,25 @@ fn band_costs(
     y1: usize,
     n: usize,
     diff: &(impl Fn(usize, usize, &mut [u16]) + Sync),
-) -> Vec<u32> {
+) -> Vec<u16> {
     let rows = y1 - y0;
-    let mut out = vec![0u32; n * rows * w];
-    let mut col = vec![0u32; w];
-    let mut line = vec![0u16; w];
+    let win = 2 * r + 1;
+    let mut out = vec![0u16; n * rows * w];
+    // The window's rows of differences, row `y` in slot `y % win`, and their column sums.
+    let mut ring = vec![0u16; win * w];
+    let mut col = vec![0u16; w];
     for c in 0..n {
-        col.iter_mut().for_each(|v| *v = 0);
+        col.fill(0);
         for y in y0.saturating_sub(r)..=(y0 + r).min(h - 1) {
-            diff(c, y, &mut line);
-            for (a, &b) in col.iter_mut().zip(&line) {
-                *a += u32::from(b);
+            let slot = &mut ring[(y % win) * w..(y % win + 1) * w];
+            diff(c, y, slot);
+            for (a, &b) in col.iter_mut().zip(slot.iter()) {
+                *a += b;
             }
         }
         for y in y0..y1 {
             let dst = &mut out[(c * rows + y - y0) * w..(c * rows + y - y0 + 1) * w];
-            let mut acc: u32 = col[..=r.min(w - 1)].iter().sum();
+            let mut acc: u16 = col[..=r.min(w - 1)].iter().sum();
             for x in 0..w {
                 dst[x] = acc;
                 if x + r + 1 < w {
@@ -184,16 +195,18 @@ fn band_costs(
                     acc -= col[x - r];
                 }
             }
-            if y + r + 1 < h {
-                diff(c, y + r + 1, &mut line);
-                for (a, &b) in col.iter_mut().zip(&line) {
-                    *a += u32::from(b);
+            // Slide down: row y - r leaves the window, row y + r + 1 enters (the same slot).
+            let k = (y + r + 1) % win;
+            let slot = &mut ring[k * w..(k + 1) * w];
+            if y >= r {
+                for (a, &b) in col.iter_mut().zip(slot.iter()) {
+                    *a -= b;
                 }
             }
-            if y >= r {
-                diff(c, y - r, &mut line);
-                for (a, &b) in col.iter_mut().zip(&line) {
-                    *a -= u32::from(b);
+            if y + r + 1 < h {
+                diff(c, y + r + 1, slot);
+                for (a, &b) in col.iter_mut().zip(slot.iter()) {
+                    *a += b;
                 }
             }
         }
@@ -208,24 +221,66 @@ fn bands(h: usize) -> Vec<(usize, usize)> {
         .collect()
 }
 
-/// Absolute differences of row `y` of `left` against `right` shifted by `shift(x)`.
+/// Sum over the partners of the absolute differences of row `y` of the reference against each
+/// partner read at disparity `shift(x)` times its ratio, along its epipolar direction (linear
+/// interpolation for fractional positions).
 #[inline]
-fn abs_diff_row(
-    left: &Plane,
-    right: &Plane,
+fn diff_row(
+    reference: &Plane,
+    partners: &[PartnerPlane],
     y: usize,
     out: &mut [u16],
     shift: impl Fn(usize) -> i32,
 ) {
-    let w = left.w;
-    let (l, rr) = (&left.px[y * w..(y + 1) * w], &right.px[y * w..(y + 1) * w]);
-    for (x, o) in out.iter_mut().enumerate() {
-        let xr = x as i32 - shift(x);
-        *o = if xr >= 0 && (xr as usize) < w {
-            u16::from(l[x].abs_diff(rr[xr as usize]))
-        } else {
-            OUT_OF_IMAGE
-        };
+    let (w, h) = (reference.w, reference.h);
+    let l = &reference.px[y * w..(y + 1) * w];
+    out.fill(0);
+    for p in partners {
+        let px = &p.plane.px;
+        match (p.along, p.ratio == 1.0) {
+            (Along::X, true) => {
+                let row = &px[y * w..(y + 1) * w];
+                for (x, o) in out.iter_mut().enumerate() {
+                    let xr = x as i32 - shift(x);
+                    *o += if xr >= 0 && (xr as usize) < w {
+                        u16::from(l[x].abs_diff(row[xr as usize]))
+                    } else {
+                        OUT_OF_IMAGE
+                    };
+                }
+            }
+            (Along::Y, true) => {
+                for (x, o) in out.iter_mut().enumerate() {
+                    let yr = y as i32 - shift(x);
+                    *o += if yr >= 0 && (yr as usize) < h {
+                        u16::from(l[x].abs_diff(px[yr as usize * w + x]))
+                    } else {
+                        OUT_OF_IMAGE
+                    };
+                }
+            }
+            (along, false) => {
+                for (x, o) in out.iter_mut().enumerate() {
+                    let t = shift(x) as f32 * p.ratio;
+                    let (pos, limit) = match along {
+                        Along::X => (x as f32 - t, w),
+                        Along::Y => (y as f32 - t, h),
+                    };
+                    let i0 = pos.floor();
+                    if i0 < 0.0 || i0 as usize + 1 >= limit {
+                        *o += OUT_OF_IMAGE;
+                        continue;
+                    }
+                    let (i0, f) = (i0 as usize, pos - i0);
+                    let (a, b) = match along {
+                        Along::X => (px[y * w + i0], px[y * w + i0 + 1]),
+                        Along::Y => (px[i0 * w + x], px[(i0 + 1) * w + x]),
+                    };
+                    let v = f32::from(a) + f * (f32::from(b) - f32::from(a));
+                    *o += (f32::from(l[x]) - v).abs().round() as u16;
+                }
+            }
+        }
     }
 }
 
@@ -235,7 +290,7 @@ const OUT_OF_IMAGE: u16 = 64;
 /// Coarsest level: full search, with left-right check, texture and uniqueness.
 fn full_search(
     left: &Plane,
-    right: &Plane,
+    partners: &[PartnerPlane],
     d_min: i32,
     n_d: usize,
     params: &DisparityParams,
@@ -243,14 +298,14 @@ fn full_search(
     let (w, h) = (left.w, left.h);
     let r = params.window_radius as usize;
     let diff = |k: usize, y: usize, out: &mut [u16]| {
-        abs_diff_row(left, right, y, out, |_| d_min + k as i32)
+        diff_row(left, partners, y, out, |_| d_min + k as i32)
     };
     // The whole (small) volume, [k][y][x]: the right-to-left search reads it diagonally.
-    let parts: Vec<Vec<u32>> = bands(h)
+    let parts: Vec<Vec<u16>> = bands(h)
         .into_par_iter()
         .map(|(y0, y1)| band_costs(w, h, r, y0, y1, n_d, &diff))
         .collect();
-    let mut volume = vec![0u32; n_d * w * h];
+    let mut volume = vec![0u16; n_d * w * h];
     for ((y0, y1), part) in bands(h).into_iter().zip(&parts) {
         let rows = y1 - y0;
         for k in 0..n_d {
@@ -262,16 +317,47 @@ fn full_search(
     let texture = texture_map(left, r);
     let window_px = ((2 * r + 1) * (2 * r + 1)) as f32;
     let cost = |k: usize, i: usize| volume[k * w * h + i];
-    // Right-to-left winners: right pixel xr matches left pixel xr + d.
-    let right_best: Vec<i32> = (0..w * h)
+    // Reverse winners, from the first partner alone: its pixel q matches reference pixel
+    // q + d along the pair's direction. With one partner its volume is the one above.
+    let first_volume;
+    let first: &[u16] = if partners.len() == 1 {
+        &volume
+    } else {
+        let one = &partners[..1];
+        let diff1 =
+            |k: usize, y: usize, out: &mut [u16]| diff_row(left, one, y, out, |_| d_min + k as i32);
+        let parts: Vec<Vec<u16>> = bands(h)
+            .into_par_iter()
+            .map(|(y0, y1)| band_costs(w, h, r, y0, y1, n_d, &diff1))
+            .collect();
+        let mut v = vec![0u16; n_d * w * h];
+        for ((y0, y1), part) in bands(h).into_iter().zip(&parts) {
+            let rows = y1 - y0;
+            for k in 0..n_d {
+                v[(k * h + y0) * w..(k * h + y1) * w]
+                    .copy_from_slice(&part[k * rows * w..(k + 1) * rows * w]);
+            }
+        }
+        first_volume = v;
+        &first_volume
+    };
+    let along = partners[0].along;
+    let step = |x: usize, y: usize, d: i32| -> Option<usize> {
+        let (xx, yy) = match along {
+            Along::X => (x as i32 + d, y as i32),
+            Along::Y => (x as i32, y as i32 + d),
+        };
+        (xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h)
+            .then(|| yy as usize * w + xx as usize)
+    };
+    let reverse_best: Vec<i32> = (0..w * h)
         .into_par_iter()
         .map(|i| {
             let (x, y) = (i % w, i / w);
-            let mut best = (u32::MAX, -1);
+            let mut best = (u16::MAX, -1);
             for k in 0..n_d {
-                let xl = x as i32 + d_min + k as i32;
-                if xl >= 0 && (xl as usize) < w {
-                    let c = cost(k, y * w + xl as usize);
+                if let Some(j) = step(x, y, d_min + k as i32) {
+                    let c = first[k * w * h + j];
                     if c < best.0 {
                         best = (c, k as i32);
                     }
@@ -284,7 +370,7 @@ fn full_search(
         .into_par_iter()
         .map(|i| {
             let (x, y) = (i % w, i / w);
-            let mut best = (u32::MAX, 0usize);
+            let mut best = (u16::MAX, 0usize);
             for k in 0..n_d {
                 let c = cost(k, i);
                 if c < best.0 {
@@ -296,7 +382,7 @@ fn full_search(
                 .filter(|&j| j + 1 < k || j > k + 1)
                 .map(|j| cost(j, i))
                 .min()
-                .unwrap_or(u32::MAX);
+                .unwrap_or(u16::MAX);
             if (c_best as f32) > (1.0 - params.uniqueness) * second as f32 {
                 return f32::INFINITY;
             }
@@ -304,11 +390,10 @@ fn full_search(
                 return f32::INFINITY;
             }
             let d = d_min + k as i32;
-            let xr = x as i32 - d;
-            if xr < 0 || xr as usize >= w {
+            let Some(q) = step(x, y, -d) else {
                 return f32::INFINITY;
-            }
-            let back = right_best[y * w + xr as usize];
+            };
+            let back = reverse_best[q];
             if back < 0 || ((back - k as i32).abs() as f32) > params.lr_tolerance_px {
                 return f32::INFINITY;
             }
@@ -351,13 +436,14 @@ struct Level<'a> {
 /// Finer level: refine a prediction from the level above.
 fn refine(
     left: &Plane,
-    right: &Plane,
+    partners: &[PartnerPlane],
     coarse: &Level<'_>,
     range: (i32, i32),
     params: &DisparityParams,
 ) -> Vec<f32> {
     let (coarse, cw, ch) = (coarse.disparity, coarse.width, coarse.height);
     let (d_lo, d_hi) = range;
+    let along = partners[0].along;
     let (w, h) = (left.w, left.h);
     let r = params.window_radius as usize;
     let rr = params.refine_radius as i32;
@@ -403,7 +489,7 @@ fn refine(
     let diff = |c: usize, y: usize, out: &mut [u16]| {
         let (hyp, delta) = (c / n_o, (c % n_o) as i32 - rr);
         let p = &hypotheses[hyp][y * w..(y + 1) * w];
-        abs_diff_row(left, right, y, out, |x| p[x] + delta);
+        diff_row(left, partners, y, out, |x| p[x] + delta);
     };
     bands(h)
         .into_par_iter()
@@ -418,7 +504,7 @@ fn refine(
                     return f32::INFINITY;
                 }
                 let cost = |c: usize| costs[(c * rows + y - y0) * w + x];
-                let (mut best, mut cb) = (u32::MAX, 0);
+                let (mut best, mut cb) = (u16::MAX, 0);
                 for c in 0..n_c {
                     if cost(c) < best {
                         best = cost(c);
@@ -427,7 +513,11 @@ fn refine(
                 }
                 let (hyp, kb) = (cb / n_o, cb % n_o);
                 let d = hypotheses[hyp][i] + kb as i32 - rr;
-                if d < d_lo || d > d_hi || x as i32 - d < 0 {
+                let inside = match along {
+                    Along::X => x as i32 >= d,
+                    Along::Y => y as i32 >= d,
+                };
+                if d < d_lo || d > d_hi || !inside {
                     return f32::INFINITY;
                 }
                 let sub = if params.subpixel && kb > 0 && kb + 1 < n_o {
@@ -444,8 +534,8 @@ fn refine(
 /// Offset of the minimum of the symmetric V through `(−1, a)`, `(0, b)`, `(1, c)` (the
 /// equiangular fit, unbiased for SAD costs, whose minimum is a V rather than a parabola).
 #[inline]
-fn equiangular(a: u32, b: u32, c: u32) -> f32 {
-    let (a, b, c) = (a as f32, b as f32, c as f32);
+fn equiangular(a: u16, b: u16, c: u16) -> f32 {
+    let (a, b, c) = (f32::from(a), f32::from(b), f32::from(c));
     let den = 2.0 * (a.max(c) - b);
     if den <= 0.0 {
         return 0.0;
@@ -491,6 +581,32 @@ pub fn pyramid_levels(params: &DisparityParams) -> u32 {
     })
 }
 
+/// The epipolar direction of a pair in the rectified reference image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Along {
+    /// A partner at +x (to the right): `(x, y)` matches `(x - d, y)`.
+    X,
+    /// A partner at +y (below): `(x, y)` matches `(x, y - d)`.
+    Y,
+}
+
+/// A second (or third) rectified image and how its disparity relates to the map's.
+#[derive(Debug, Clone, Copy)]
+pub struct Partner<'a> {
+    pub image: &'a GrayImage,
+    pub along: Along,
+    /// This pair's disparity per unit of the map's disparity: its baseline over the first
+    /// partner's (1 for the first partner). Equal ratios of disparity are equal depths.
+    pub ratio: f32,
+}
+
+#[derive(Debug, Clone)]
+struct PartnerPlane {
+    plane: Plane,
+    along: Along,
+    ratio: f32,
+}
+
 /// Disparity of `left` against `right` (a rectified horizontal pair) by coarse-to-fine block
 /// matching.
 ///
@@ -502,42 +618,105 @@ pub fn block_match(
     right: &GrayImage,
     params: &DisparityParams,
 ) -> Result<DisparityMap, DisparityError> {
-    if left.dimensions() != right.dimensions() {
-        return Err(DisparityError::SizeMismatch {
-            left_w: left.width(),
-            left_h: left.height(),
-            right_w: right.width(),
-            right_h: right.height(),
-        });
+    block_match_multi(
+        left,
+        &[Partner {
+            image: right,
+            along: Along::X,
+            ratio: 1.0,
+        }],
+        params,
+    )
+}
+
+/// Multi-baseline block matching: the SAD costs of every pair are summed at equal depth (the
+/// trinocular rig's horizontal and vertical pairs, Okutomi and Kanade's multiple-baseline
+/// stereo), which removes the ambiguities of repetitive texture along either direction. The map
+/// is in units of the first partner's disparity, and the left-right check uses that pair.
+///
+/// # Errors
+/// As [`block_match`]; also no partner, or a first partner whose ratio is not 1.
+pub fn block_match_multi(
+    reference: &GrayImage,
+    partners: &[Partner<'_>],
+    params: &DisparityParams,
+) -> Result<DisparityMap, DisparityError> {
+    let Some(first) = partners.first() else {
+        return Err(DisparityError::Partners(
+            "at least one partner image is needed".into(),
+        ));
+    };
+    if first.ratio != 1.0
+        || partners
+            .iter()
+            .any(|p| !(p.ratio.is_finite() && p.ratio > 0.0))
+    {
+        return Err(DisparityError::Partners(format!(
+            "the first partner's ratio must be 1 and all ratios positive, got {:?}",
+            partners.iter().map(|p| p.ratio).collect::<Vec<_>>()
+        )));
+    }
+    for p in partners {
+        if reference.dimensions() != p.image.dimensions() {
+            return Err(DisparityError::SizeMismatch {
+                left_w: reference.width(),
+                left_h: reference.height(),
+                right_w: p.image.width(),
+                right_h: p.image.height(),
+            });
+        }
     }
     if params.num_disparities == 0 {
         return Err(DisparityError::NoDisparities {
             num_disparities: params.num_disparities,
         });
     }
+    if params.window_radius > MAX_WINDOW_RADIUS {
+        return Err(DisparityError::WindowTooLarge {
+            window_radius: params.window_radius,
+            max: MAX_WINDOW_RADIUS,
+        });
+    }
     let levels = pyramid_levels(params);
     let window = 2 * params.window_radius + 1;
-    if (left.width() >> levels) < window * 2 || (left.height() >> levels) < window * 2 {
+    if (reference.width() >> levels) < window * 2 || (reference.height() >> levels) < window * 2 {
         return Err(DisparityError::TooSmall {
-            width: left.width(),
-            height: left.height(),
+            width: reference.width(),
+            height: reference.height(),
             window,
             levels,
         });
     }
-    let mut lp = vec![Plane::from_image(left)];
-    let mut rp = vec![Plane::from_image(right)];
+    let mut lp = vec![Plane::from_image(reference)];
+    let mut pp = vec![
+        partners
+            .iter()
+            .map(|p| PartnerPlane {
+                plane: Plane::from_image(p.image),
+                along: p.along,
+                ratio: p.ratio,
+            })
+            .collect::<Vec<_>>(),
+    ];
     for _ in 0..levels {
-        let (l, r) = (lp[lp.len() - 1].half(), rp[rp.len() - 1].half());
+        let l = lp[lp.len() - 1].half();
+        let next = pp[pp.len() - 1]
+            .iter()
+            .map(|p| PartnerPlane {
+                plane: p.plane.half(),
+                along: p.along,
+                ratio: p.ratio,
+            })
+            .collect();
         lp.push(l);
-        rp.push(r);
+        pp.push(next);
     }
     let scale = 1i32 << levels;
     let d_min_c = params.min_disparity.div_euclid(scale);
     let d_max_full = params.min_disparity + params.num_disparities as i32 - 1;
     let n_c = (d_max_full.div_euclid(scale) - d_min_c + 1) as usize;
     let top = levels as usize;
-    let mut disp = full_search(&lp[top], &rp[top], d_min_c, n_c, params);
+    let mut disp = full_search(&lp[top], &pp[top], d_min_c, n_c, params);
     for level in (0..top).rev() {
         let s = 1i32 << level;
         let (d_lo, d_hi) = (
@@ -549,11 +728,11 @@ pub fn block_match(
             width: lp[level + 1].w,
             height: lp[level + 1].h,
         };
-        disp = refine(&lp[level], &rp[level], &coarse, (d_lo, d_hi), params);
+        disp = refine(&lp[level], &pp[level], &coarse, (d_lo, d_hi), params);
     }
     Ok(DisparityMap {
-        width: left.width() as usize,
-        height: left.height() as usize,
+        width: reference.width() as usize,
+        height: reference.height() as usize,
         data: disp,
     })
 }
@@ -731,7 +910,7 @@ pub(crate) mod tests {
         let src: Vec<u16> = (0..w * h).map(|i| ((i * 37) % 101) as u16).collect();
         let row =
             |_: usize, y: usize, out: &mut [u16]| out.copy_from_slice(&src[y * w..(y + 1) * w]);
-        let fast: Vec<u32> = bands(h)
+        let fast: Vec<u16> = bands(h)
             .into_iter()
             .flat_map(|(y0, y1)| band_costs(w, h, r, y0, y1, 1, &row))
             .collect();
@@ -743,7 +922,7 @@ pub(crate) mod tests {
                         s += u32::from(src[yy * w + xx]);
                     }
                 }
-                assert_eq!(fast[y * w + x], s, "({x}, {y})");
+                assert_eq!(u32::from(fast[y * w + x]), s, "({x}, {y})");
             }
         }
     }

@@ -1,0 +1,40 @@
+//! Disparity benchmarks on simulated rectified pairs (`sim::pair::ideal_pair`: the reef seen
+//! from 1.6 m, 10 cm baseline), sizes swept; 64 disparities at 640x480 as the issue asks.
+//!
+//! `cargo bench --bench stereo`
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use reefmap::sim::pair::ideal_pair;
+use reefmap::stereo::compute_disparity;
+use reefmap::stereo::disparity::{DisparityMode, DisparityParams};
+
+fn disparity(c: &mut Criterion) {
+    let mut group = c.benchmark_group("disparity");
+    group.sample_size(20);
+    for (w, h, focal, disparities) in [
+        (320u32, 240u32, 290.0, 32u32),
+        (640, 480, 580.0, 64),
+        (1024, 768, 928.0, 96),
+    ] {
+        let pair = ideal_pair(w, h, focal, 0.1, 1.6, 7);
+        for mode in [DisparityMode::Fast] {
+            let params = DisparityParams {
+                mode,
+                num_disparities: disparities,
+                ..DisparityParams::default()
+            };
+            group.bench_with_input(
+                BenchmarkId::new(
+                    format!("{mode:?}").to_lowercase(),
+                    format!("{w}x{h}x{disparities}"),
+                ),
+                &pair,
+                |b, p| b.iter(|| compute_disparity(&p.left, &p.right, &params).expect("disparity")),
+            );
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, disparity);
+criterion_main!(benches);
