@@ -8,6 +8,8 @@
 
 pub mod disparity;
 pub mod eval;
+pub mod rectify;
+pub mod remap;
 
 use image::GrayImage;
 
