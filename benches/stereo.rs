@@ -17,7 +17,8 @@ fn disparity(c: &mut Criterion) {
         (1024, 768, 928.0, 96),
     ] {
         let pair = ideal_pair(w, h, focal, 0.1, 1.6, 7);
-        for mode in [DisparityMode::Fast] {
+        {
+            let mode = DisparityMode::Fast;
             let params = DisparityParams {
                 mode,
                 num_disparities: disparities,

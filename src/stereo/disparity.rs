@@ -63,6 +63,9 @@ pub struct DisparityParams {
     /// (0: off; the left-right check already rejects most ambiguous windows).
     pub min_texture: f32,
     pub subpixel: bool,
+    /// Half width of the local-mean prefilter (`None`: compare raw intensities); at most
+    /// [`MAX_WINDOW_RADIUS`].
+    pub prefilter_radius: Option<u32>,
 }
 
 impl Default for DisparityParams {
@@ -78,6 +81,7 @@ impl Default for DisparityParams {
             uniqueness: 0.0,
             min_texture: 0.0,
             subpixel: true,
+            prefilter_radius: Some(7),
         }
     }
 }
@@ -126,6 +130,34 @@ impl Plane {
             h: img.height() as usize,
             px: img.as_raw().clone(),
         }
+    }
+
+    /// The local-contrast image the costs compare: `128 + I - mean_(2r+1)²(I)`, clamped.
+    /// Subtracting the local mean removes the brightness and gain differences between
+    /// cameras (underwater housings, vignetting, auto-exposure) that plain SAD would pay for,
+    /// as OpenCV StereoBM's prefilter does.
+    fn prefiltered(&self, r: usize) -> Self {
+        let (w, h) = (self.w, self.h);
+        let line = |_: usize, y: usize, out: &mut [u16]| {
+            for (o, &v) in out.iter_mut().zip(&self.px[y * w..(y + 1) * w]) {
+                *o = u16::from(v);
+            }
+        };
+        let sums: Vec<u16> = bands(h)
+            .into_par_iter()
+            .flat_map_iter(|(y0, y1)| band_costs(w, h, r, y0, y1, 1, &line))
+            .collect();
+        let px = (0..w * h)
+            .into_par_iter()
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let nx = (x + r).min(w - 1) + 1 - x.saturating_sub(r);
+                let ny = (y + r).min(h - 1) + 1 - y.saturating_sub(r);
+                let mean = (u32::from(sums[i]) + (nx * ny / 2) as u32) / (nx * ny) as u32;
+                (128 + i32::from(self.px[i]) - mean as i32).clamp(0, 255) as u8
+            })
+            .collect();
+        Self { w, h, px }
     }
 
     fn half(&self) -> Self {
@@ -671,9 +703,12 @@ pub fn block_match_multi(
             num_disparities: params.num_disparities,
         });
     }
-    if params.window_radius > MAX_WINDOW_RADIUS {
+    let radius = params
+        .window_radius
+        .max(params.prefilter_radius.unwrap_or(0));
+    if radius > MAX_WINDOW_RADIUS {
         return Err(DisparityError::WindowTooLarge {
-            window_radius: params.window_radius,
+            window_radius: radius,
             max: MAX_WINDOW_RADIUS,
         });
     }
@@ -710,6 +745,23 @@ pub fn block_match_multi(
             .collect();
         lp.push(l);
         pp.push(next);
+    }
+    if let Some(r) = params.prefilter_radius {
+        let r = r as usize;
+        lp = lp.iter().map(|p| p.prefiltered(r)).collect();
+        pp = pp
+            .iter()
+            .map(|level| {
+                level
+                    .iter()
+                    .map(|p| PartnerPlane {
+                        plane: p.plane.prefiltered(r),
+                        along: p.along,
+                        ratio: p.ratio,
+                    })
+                    .collect()
+            })
+            .collect();
     }
     let scale = 1i32 << levels;
     let d_min_c = params.min_disparity.div_euclid(scale);

@@ -1,0 +1,162 @@
+//! Trinocular fusion on a simulated frame: the AQUASENSOR V1 rig's three distorted cameras are
+//! rendered, rectified to one image plane, and matched as the horizontal pair, the vertical pair,
+//! and all three with costs summed at equal depth. Truth: the same instant rendered through the
+//! rectified reference camera, whose depth gives `f b / Z` exactly.
+
+use reefmap::rig::calib::PairOrientation;
+use reefmap::rig::rigfile::Rig;
+use reefmap::sim::render::{Scratch, render_view};
+use reefmap::sim::{SimParams, World, sensor_for};
+use reefmap::stereo::DisparityMap;
+use reefmap::stereo::disparity::{Along, DisparityParams, Partner, block_match_multi};
+use reefmap::stereo::eval::score;
+use reefmap::stereo::rectify::{Rectification, RectifyParams};
+
+use rand::SeedableRng;
+use rand::rngs::ChaCha8Rng;
+
+#[test]
+fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
+    let rig = Rig::load("aquasensor-v1").unwrap();
+    let params = SimParams {
+        seconds: 2.0,
+        seed: 21,
+        ..SimParams::default()
+    };
+    let mut world = World::new(&rig, &params).unwrap();
+    // The reef alone: fish and marine snow are the ego-motion's outliers, not the matcher's.
+    world.fish.clear();
+    world.snow.clear();
+    let t = 1.0;
+    let scene = world.scene(t);
+    let world_from_body = world.motion.state(t).world_from_body;
+    let mut scratch = Scratch::new();
+    let images: Vec<image::GrayImage> = rig
+        .calib
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let mut rng = ChaCha8Rng::seed_from_u64(i as u64);
+            render_view(
+                &scene,
+                &c.camera,
+                &(world_from_body * c.body_from_cam),
+                &sensor_for(&rig, i),
+                &mut scratch,
+                &mut rng,
+            )
+            .image
+            .to_luma8()
+        })
+        .collect();
+    let rect = Rectification::new(&rig.calib, &[0, 1, 2], &RectifyParams::default()).unwrap();
+    let rectified: Vec<image::GrayImage> =
+        (0..3).map(|i| rect.remap(i, &images[i]).unwrap()).collect();
+    let horizontal = rect
+        .pairs()
+        .iter()
+        .find(|p| p.orientation == PairOrientation::Horizontal)
+        .unwrap();
+    let vertical = rect
+        .pairs()
+        .iter()
+        .find(|p| p.orientation == PairOrientation::Vertical)
+        .unwrap();
+    assert!(horizontal.baseline_m > 0.0 && vertical.baseline_m > 0.0);
+
+    // Truth in the rectified reference frame, in units of the horizontal pair's disparity.
+    let cam = rect.camera().clone();
+    let world_from_rect = world_from_body * rect.body_from_rect(0).unwrap();
+    let truth_view = render_view(
+        &scene,
+        &cam,
+        &world_from_rect,
+        &sensor_for(&rig, 0),
+        &mut scratch,
+        &mut ChaCha8Rng::seed_from_u64(9),
+    );
+    let fb = (cam.fx * horizontal.baseline_m) as f32;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mut truth = DisparityMap {
+        width: w,
+        height: h,
+        data: truth_view
+            .depth_m
+            .iter()
+            .map(|&z| if z.is_finite() { fb / z } else { f32::INFINITY })
+            .collect(),
+    };
+    // Score where both partners see the point: leave out the strips only one pair covers.
+    for (k, d) in truth.data.iter_mut().enumerate() {
+        if k % w < 80 || k / w < 80 {
+            *d = f32::INFINITY;
+        }
+    }
+    let ratio = (vertical.baseline_m / horizontal.baseline_m) as f32;
+    let dp = DisparityParams {
+        num_disparities: 64,
+        ..DisparityParams::default()
+    };
+    let h_only = block_match_multi(
+        &rectified[0],
+        &[Partner {
+            image: &rectified[horizontal.other],
+            along: Along::X,
+            ratio: 1.0,
+        }],
+        &dp,
+    )
+    .unwrap();
+    let v_only_own = block_match_multi(
+        &rectified[0],
+        &[Partner {
+            image: &rectified[vertical.other],
+            along: Along::Y,
+            ratio: 1.0,
+        }],
+        &dp,
+    )
+    .unwrap();
+    let v_only = DisparityMap {
+        data: v_only_own.data.iter().map(|d| d / ratio).collect(),
+        ..v_only_own
+    };
+    let fused = block_match_multi(
+        &rectified[0],
+        &[
+            Partner {
+                image: &rectified[horizontal.other],
+                along: Along::X,
+                ratio: 1.0,
+            },
+            Partner {
+                image: &rectified[vertical.other],
+                along: Along::Y,
+                ratio,
+            },
+        ],
+        &dp,
+    )
+    .unwrap();
+    let (sh, sv, sf) = (
+        score(&h_only, &truth, 4).unwrap(),
+        score(&v_only, &truth, 4).unwrap(),
+        score(&fused, &truth, 4).unwrap(),
+    );
+    eprintln!("horizontal {sh:?}\nvertical {sv:?}\nfused {sf:?}");
+    assert!(
+        sf.bad_1 < sh.bad_1 && sf.bad_1 < sv.bad_1,
+        "bad-1: fused {} vs {} / {}",
+        sf.bad_1,
+        sh.bad_1,
+        sv.bad_1
+    );
+    assert!(
+        sf.bad_2 < sh.bad_2 && sf.bad_2 < sv.bad_2,
+        "bad-2: fused {} vs {} / {}",
+        sf.bad_2,
+        sh.bad_2,
+        sv.bad_2
+    );
+}
