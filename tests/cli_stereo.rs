@@ -181,3 +181,58 @@ fn middlebury_score_in_json_equals_library_score() {
     assert!(s.mae_px < 1.0, "MAE {}", s.mae_px);
     assert!(s.bad_2 < 0.25, "bad-2 {}", s.bad_2);
 }
+
+#[test]
+fn calibrated_trinocular_frame_from_the_simulator() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    let o = reefmap(&[
+        "simulate",
+        "--out",
+        dive.to_str().unwrap(),
+        "--seconds",
+        "0.1",
+        "--fps",
+        "10",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let img = |cam: &str| dive.join(format!("mav0/{cam}/data/1700000000000000000.png"));
+    let calib = dive.join("calib.yaml");
+    let out = dir.path().join("d.pfm");
+    let o = reefmap(&[
+        "stereo",
+        img("cam0").to_str().unwrap(),
+        img("cam1").to_str().unwrap(),
+        "--third",
+        img("cam2").to_str().unwrap(),
+        "--calib",
+        calib.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["valid_fraction"].as_f64().unwrap() > 0.6, "{v}");
+    let map = read_pfm(&out).unwrap();
+    // The reef is 1.1-1.7 m away: disparities f b / Z between about 34 and 53 px.
+    let mut valid: Vec<f32> = map.data.iter().copied().filter(|d| d.is_finite()).collect();
+    valid.sort_by(f32::total_cmp);
+    let median = valid[valid.len() / 2];
+    assert!((30.0..56.0).contains(&median), "median disparity {median}");
+    // Mixing --calib and --rectified is bad input.
+    let o = reefmap(&[
+        "stereo",
+        img("cam0").to_str().unwrap(),
+        img("cam1").to_str().unwrap(),
+        "--calib",
+        calib.to_str().unwrap(),
+        "--rectified",
+        "--max-disp",
+        "63",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}

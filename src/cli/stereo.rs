@@ -10,9 +10,13 @@ use image::GrayImage;
 use serde::Serialize;
 
 use super::{bad_argument, bad_input};
+use crate::rig::Calibration;
+use crate::rig::calib::PairOrientation;
+use crate::stereo::disparity::{Along, Partner};
 use crate::stereo::disparity::{DisparityMode, DisparityParams};
 use crate::stereo::eval::{DisparityScore, read_ground_truth, score};
-use crate::stereo::{DisparityMap, compute_disparity};
+use crate::stereo::rectify::{Rectification, RectifyParams};
+use crate::stereo::{DisparityMap, compute_disparity_multi};
 
 /// Compute one disparity map of the first image.
 #[derive(Debug, clap::Args)]
@@ -21,9 +25,20 @@ pub struct Args {
     pub left: PathBuf,
     /// The second (right) image.
     pub right: PathBuf,
-    /// The images are already rectified (horizontal epipolar lines).
+    /// A third image (L-shaped trinocular rig: the camera below the reference); the costs of
+    /// both pairs are summed at equal depth.
+    #[arg(long)]
+    pub third: Option<PathBuf>,
+    /// Calibration (reefmap calib YAML) of the cameras in the order LEFT, RIGHT, THIRD: the
+    /// images are rectified first, and the map is of the rectified reference image.
+    #[arg(long, conflicts_with = "rectified")]
+    pub calib: Option<PathBuf>,
+    /// The images are already rectified (RIGHT beside LEFT at +x, THIRD below it at +y).
     #[arg(long)]
     pub rectified: bool,
+    /// With --rectified --third: the vertical baseline over the horizontal one.
+    #[arg(long, default_value_t = 1.0)]
+    pub third_ratio: f32,
     /// Largest disparity searched (with --rectified); the range is min-disp..=max-disp.
     #[arg(long)]
     pub max_disp: Option<u32>,
@@ -88,13 +103,15 @@ impl Args {
         if !matches!(ext.as_deref(), Some("pfm" | "png")) {
             return Err(bad_input(&self.out, "output must end in .pfm or .png"));
         }
-        if !self.rectified {
+        if self.rectified == self.calib.is_some() {
             return Err(bad_argument(
-                "give --rectified --max-disp N for rectified images (rectification from --calib comes with the rectification work)",
+                "give either --calib FILE or --rectified --max-disp N",
             ));
         }
-        let Some(max_disp) = self.max_disp else {
-            return Err(bad_argument("--rectified needs --max-disp N"));
+        let max_disp = match (self.max_disp, &self.calib) {
+            (Some(m), _) => m,
+            (None, Some(_)) => 63,
+            (None, None) => return Err(bad_argument("--rectified needs --max-disp N")),
         };
         if i64::from(max_disp) < i64::from(self.min_disp) {
             return Err(bad_argument(format!(
@@ -105,20 +122,123 @@ impl Args {
         if self.repeat == 0 {
             return Err(bad_argument("--repeat must be at least 1"));
         }
-        let left = read_gray(&self.left)?;
-        let right = read_gray(&self.right)?;
-        if left.dimensions() != right.dimensions() {
-            return Err(bad_input(
-                &self.right,
-                format!(
-                    "is {}x{}, the left image {}x{}",
-                    right.width(),
-                    right.height(),
-                    left.width(),
-                    left.height()
-                ),
-            ));
+        let mut images = vec![read_gray(&self.left)?, read_gray(&self.right)?];
+        let mut paths = vec![&self.left, &self.right];
+        if let Some(third) = &self.third {
+            images.push(read_gray(third)?);
+            paths.push(third);
         }
+        for (img, path) in images.iter().zip(&paths).skip(1) {
+            if img.dimensions() != images[0].dimensions() {
+                return Err(bad_input(
+                    path,
+                    format!(
+                        "is {}x{}, the left image {}x{}",
+                        img.width(),
+                        img.height(),
+                        images[0].width(),
+                        images[0].height()
+                    ),
+                ));
+            }
+        }
+        // Rectify with the calibration, or take the images as they are.
+        let (reference, partner_images, layout) = match &self.calib {
+            Some(calib_path) => {
+                let calib = Calibration::from_yaml_file(calib_path)
+                    .map_err(|e| bad_input(calib_path, e))?;
+                if calib.cameras.len() < images.len() {
+                    return Err(bad_input(
+                        calib_path,
+                        format!(
+                            "has {} cameras for {} images",
+                            calib.cameras.len(),
+                            images.len()
+                        ),
+                    ));
+                }
+                for (i, (img, path)) in images.iter().zip(&paths).enumerate() {
+                    let c = &calib.cameras[i].camera;
+                    if img.dimensions() != (c.width, c.height) {
+                        return Err(bad_input(
+                            path,
+                            format!(
+                                "is {}x{}, calibration camera {} is {}x{}",
+                                img.width(),
+                                img.height(),
+                                c.name,
+                                c.width,
+                                c.height
+                            ),
+                        ));
+                    }
+                }
+                let indices: Vec<usize> = (0..images.len()).collect();
+                let rect = Rectification::new(&calib, &indices, &RectifyParams::default())
+                    .map_err(|e| bad_input(calib_path, e))?;
+                let rectified = images
+                    .iter()
+                    .enumerate()
+                    .map(|(i, img)| rect.remap(i, img))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|e| bad_input(calib_path, e))?;
+                // The horizontal pair first: the map is in its disparity units.
+                let mut pairs: Vec<_> = rect.pairs().to_vec();
+                pairs.sort_by_key(|p| p.orientation != PairOrientation::Horizontal);
+                if pairs.iter().any(|p| p.baseline_m <= 0.0) {
+                    return Err(bad_input(
+                        calib_path,
+                        "the second and third cameras must sit right of and below the first (swap the images)",
+                    ));
+                }
+                let b0 = pairs[0].baseline_m;
+                let layout: Vec<(usize, Along, f32)> = pairs
+                    .iter()
+                    .map(|p| {
+                        let along = if p.orientation == PairOrientation::Horizontal {
+                            Along::X
+                        } else {
+                            Along::Y
+                        };
+                        (p.other, along, (p.baseline_m / b0) as f32)
+                    })
+                    .collect();
+                let mut rectified = rectified.into_iter();
+                let reference = rectified.next().unwrap_or_default();
+                (
+                    reference,
+                    rectified.collect::<Vec<_>>(),
+                    layout
+                        .into_iter()
+                        .map(|(i, a, r)| (i - 1, a, r))
+                        .collect::<Vec<_>>(),
+                )
+            }
+            None => {
+                let mut it = images.into_iter();
+                let reference = it.next().unwrap_or_default();
+                let rest: Vec<_> = it.collect();
+                let mut layout = vec![(0, Along::X, 1.0)];
+                if rest.len() > 1 {
+                    if !(self.third_ratio.is_finite() && self.third_ratio > 0.0) {
+                        return Err(bad_argument(format!(
+                            "--third-ratio {} must be positive",
+                            self.third_ratio
+                        )));
+                    }
+                    layout.push((1, Along::Y, self.third_ratio));
+                }
+                (reference, rest, layout)
+            }
+        };
+        let partners: Vec<Partner<'_>> = layout
+            .iter()
+            .map(|&(i, along, ratio)| Partner {
+                image: &partner_images[i],
+                along,
+                ratio,
+            })
+            .collect();
         let params = DisparityParams {
             mode: match self.mode {
                 ModeArg::Fast => DisparityMode::Fast,
@@ -138,8 +258,8 @@ impl Args {
         let mut map = DisparityMap::invalid(0, 0);
         for _ in 0..self.repeat {
             let start = Instant::now();
-            map =
-                compute_disparity(&left, &right, &params).map_err(|e| bad_input(&self.left, e))?;
+            map = compute_disparity_multi(&reference, &partners, &params)
+                .map_err(|e| bad_input(&self.left, e))?;
             times.push(start.elapsed().as_secs_f64() * 1e3);
         }
         times.sort_by(f64::total_cmp);

@@ -70,3 +70,26 @@ pub fn compute_disparity(
         )),
     }
 }
+
+/// Disparity of a rectified reference image against one or more partners (multi-baseline: the
+/// costs of all pairs summed at equal depth), with the matcher `params.mode` selects. The
+/// quality matcher takes one horizontal partner.
+///
+/// # Errors
+/// [`DisparityError`] for mismatched or too small images, empty ranges, or partners the mode
+/// cannot use.
+pub fn compute_disparity_multi(
+    reference: &GrayImage,
+    partners: &[disparity::Partner<'_>],
+    params: &DisparityParams,
+) -> Result<DisparityMap, DisparityError> {
+    match (params.mode, partners) {
+        (DisparityMode::Fast, _) => disparity::block_match_multi(reference, partners, params),
+        (DisparityMode::Quality, [one]) if one.along == disparity::Along::X => {
+            compute_disparity(reference, one.image, params)
+        }
+        (DisparityMode::Quality, _) => Err(DisparityError::Partners(
+            "the quality matcher takes one horizontal partner".into(),
+        )),
+    }
+}
