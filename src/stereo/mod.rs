@@ -7,6 +7,7 @@
 //! `Z = f b / d` with `f` the rectified focal length in pixels and `b` the baseline.
 
 pub mod disparity;
+pub mod sgm;
 
 /// A dense disparity map of the reference image; invalid pixels hold `f32::INFINITY` (as PFM
 /// files from reefmap do).

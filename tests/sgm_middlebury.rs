@@ -1,0 +1,237 @@
+//! Census + SGM on the classic Middlebury pairs (Scharstein & Szeliski 2002, 2003), read from
+//! `$REEFMAP_DATA/middlebury`. Metric: bad-2px = fraction of the pixels with known ground truth
+//! (nonzero) whose estimate is invalid or off by more than 2 px. The bounds are what OpenCV's
+//! `StereoSGBM` scores on these files on this project's machine.
+//!
+//! Run with `REEFMAP_DATA=/path/to/data cargo test --release --test sgm_middlebury -- --ignored`
+//! (`--nocapture` shows the table and the timings).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use image::GrayImage;
+use reefmap::stereo::DisparityMap;
+use reefmap::stereo::sgm::{SgmParams, SgmSearch, census_sgm, pyramid_census_sgm, sgm_disparity};
+
+struct Pair {
+    name: &'static str,
+    left: &'static str,
+    right: &'static str,
+    truth: &'static str,
+    /// Ground-truth gray value per pixel of disparity.
+    scale: f32,
+    num_disparities: u32,
+    /// OpenCV StereoSGBM's bad-2px here, as a fraction.
+    sgbm_bad2: f64,
+}
+
+const PAIRS: [Pair; 4] = [
+    Pair {
+        name: "tsukuba",
+        left: "im3.png",
+        right: "im4.png",
+        truth: "disp3.pgm",
+        scale: 16.0,
+        num_disparities: 16,
+        sgbm_bad2: 0.058,
+    },
+    Pair {
+        name: "venus",
+        left: "im2.png",
+        right: "im6.png",
+        truth: "disp2.pgm",
+        scale: 8.0,
+        num_disparities: 32,
+        sgbm_bad2: 0.093,
+    },
+    Pair {
+        name: "teddy",
+        left: "im2.png",
+        right: "im6.png",
+        truth: "disp2.png",
+        scale: 4.0,
+        num_disparities: 64,
+        sgbm_bad2: 0.245,
+    },
+    Pair {
+        name: "cones",
+        left: "im2.png",
+        right: "im6.png",
+        truth: "disp2.png",
+        scale: 4.0,
+        num_disparities: 64,
+        sgbm_bad2: 0.217,
+    },
+];
+
+fn pair(name: &str) -> &'static Pair {
+    PAIRS
+        .iter()
+        .find(|p| p.name == name)
+        .unwrap_or_else(|| panic!("no pair {name}"))
+}
+
+fn data_dir() -> PathBuf {
+    let root = std::env::var_os("REEFMAP_DATA")
+        .unwrap_or_else(|| panic!("set REEFMAP_DATA to the shared data folder"));
+    PathBuf::from(root).join("middlebury")
+}
+
+fn gray(path: &std::path::Path) -> GrayImage {
+    image::open(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .to_luma8()
+}
+
+/// Left and right gray images and the ground truth (0 = unknown) in pixels.
+fn load(p: &Pair) -> (GrayImage, GrayImage, Vec<f32>) {
+    let dir = data_dir().join(p.name);
+    let left = gray(&dir.join(p.left));
+    let right = gray(&dir.join(p.right));
+    let gt = gray(&dir.join(p.truth));
+    assert_eq!(
+        left.dimensions(),
+        gt.dimensions(),
+        "{}: ground-truth size",
+        p.name
+    );
+    let truth = gt.as_raw().iter().map(|&v| v as f32 / p.scale).collect();
+    (left, right, truth)
+}
+
+/// bad-2px over the pixels with known ground truth; an invalid estimate counts as bad.
+fn bad2(disp: &DisparityMap, truth: &[f32]) -> f64 {
+    assert_eq!(disp.data.len(), truth.len());
+    let (mut bad, mut n) = (0usize, 0usize);
+    for (&d, &t) in disp.data.iter().zip(truth) {
+        if t <= 0.0 {
+            continue;
+        }
+        n += 1;
+        if !d.is_finite() || (d - t).abs() > 2.0 {
+            bad += 1;
+        }
+    }
+    bad as f64 / n as f64
+}
+
+fn params(p: &Pair) -> SgmParams {
+    SgmParams {
+        num_disparities: p.num_disparities,
+        ..SgmParams::default()
+    }
+}
+
+fn check(name: &str) {
+    let p = pair(name);
+    let (left, right, truth) = load(p);
+    let max_gt = truth.iter().copied().fold(0.0f32, f32::max);
+    assert!(
+        max_gt < p.num_disparities as f32,
+        "{name}: ground truth reaches {max_gt}, beyond the range"
+    );
+    let disp = sgm_disparity(&left, &right, &params(p)).expect("census SGM");
+    let b = bad2(&disp, &truth);
+    eprintln!(
+        "{name}: bad-2px {:.2} % (OpenCV SGBM {:.1} %)",
+        100.0 * b,
+        100.0 * p.sgbm_bad2
+    );
+    assert!(
+        b < p.sgbm_bad2,
+        "{name}: bad-2px {b:.4} not below SGBM's {}",
+        p.sgbm_bad2
+    );
+}
+
+#[test]
+#[ignore = "needs REEFMAP_DATA"]
+fn tsukuba_bad2_beats_sgbm() {
+    check("tsukuba");
+}
+
+#[test]
+#[ignore = "needs REEFMAP_DATA"]
+fn venus_bad2_beats_sgbm() {
+    check("venus");
+}
+
+#[test]
+#[ignore = "needs REEFMAP_DATA"]
+fn teddy_bad2_beats_sgbm() {
+    check("teddy");
+}
+
+#[test]
+#[ignore = "needs REEFMAP_DATA"]
+fn cones_bad2_beats_sgbm() {
+    check("cones");
+}
+
+/// The full table: full range and pyramid, with and without the fill (prints; the bounds are
+/// asserted by the tests above for the default).
+#[test]
+#[ignore = "needs REEFMAP_DATA"]
+fn middlebury_table() {
+    eprintln!(
+        "pair      full+fill  full  pyramid+fill  pyramid  (bad-2px %, valid % without fill)"
+    );
+    for p in &PAIRS {
+        let (left, right, truth) = load(p);
+        let mut line = format!("{:<9}", p.name);
+        for search in [SgmSearch::Full, SgmSearch::Pyramid] {
+            for fill in [true, false] {
+                let params = SgmParams {
+                    search,
+                    fill_invalid: fill,
+                    ..params(p)
+                };
+                let disp = sgm_disparity(&left, &right, &params).expect("census SGM");
+                line += &format!(" {:6.2}", 100.0 * bad2(&disp, &truth));
+                if !fill {
+                    line += &format!(" ({:.1})", 100.0 * disp.valid_fraction());
+                }
+            }
+        }
+        eprintln!("{line}");
+    }
+}
+
+fn median_ms(mut f: impl FnMut()) -> f64 {
+    f(); // warm-up (page faults, thread pool)
+    let mut t: Vec<f64> = (0..5)
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[2]
+}
+
+/// Compute time at 640x480 with 64 disparities (teddy resized), median of 5 runs. Prints only.
+#[test]
+#[ignore = "needs REEFMAP_DATA; a timing, run alone with --release --nocapture"]
+fn timing_640x480_64_disparities() {
+    let p = pair("teddy");
+    let (left, right, _) = load(p);
+    let resize = |img: &GrayImage| {
+        image::imageops::resize(img, 640, 480, image::imageops::FilterType::Triangle)
+    };
+    let (left, right) = (resize(&left), resize(&right));
+    let params = SgmParams {
+        num_disparities: 64,
+        ..SgmParams::default()
+    };
+    let full = median_ms(|| {
+        std::hint::black_box(census_sgm(&left, &right, &params).expect("census SGM"));
+    });
+    let pyramid = median_ms(|| {
+        std::hint::black_box(pyramid_census_sgm(&left, &right, &params).expect("census SGM"));
+    });
+    eprintln!(
+        "640x480, 64 disparities, {} threads: full {full:.1} ms, pyramid {pyramid:.1} ms",
+        rayon::current_num_threads()
+    );
+}
