@@ -62,8 +62,11 @@
 //! | teddy (64) | 9.36 / 19.25 % | 9.40 / 17.46 % | 24.5 % |
 //! | cones (64) | 9.85 / 16.39 % | 10.80 / 16.80 % | 21.7 % |
 //!
-//! Compute time at 640x480 with 64 disparities: see `tests/sgm_middlebury.rs`
-//! (`timing_640x480_64_disparities`) and the commit message for the figures.
+//! Compute time at 640x480 with 64 disparities (teddy resized; `timing_640x480_64_disparities` in
+//! `tests/sgm_middlebury.rs`, median of 5; machine load 3 on 2 cores): pyramid 67-96 ms wall,
+//! full 240-360 ms wall; CPU time per frame (both threads) about 97 ms and 236 ms. OpenCV SGBM:
+//! 47 ms. The full search is bound by memory traffic (three 39 MB volumes, 8 paths over them)
+//! and by page faults and TLB shoot-downs when those volumes are allocated and freed.
 //!
 //! # Conventions
 //!
@@ -1174,7 +1177,7 @@ fn select_row(
         // Second image: x_r = x - d sees cost sp[k] at d = lo + k; valid k keep 0 <= x_r < w.
         let k0 = (x as i64 - lo as i64 - (w as i64 - 1)).clamp(0, wp as i64) as usize;
         let k1 = (x as i64 - lo as i64 + 1).clamp(0, wp as i64) as usize;
-        if k1 > k0 {
+        if p.lr_check && k1 > k0 {
             let xr_hi = (x as i64 - lo as i64 - k0 as i64) as usize;
             let xr_lo = xr_hi + 1 - (k1 - k0);
             let n = k1 - k0;
