@@ -40,7 +40,7 @@ pub enum DisparityMode {
 }
 
 /// Parameters of the block matcher.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DisparityParams {
     pub mode: DisparityMode,
@@ -66,6 +66,9 @@ pub struct DisparityParams {
     /// Half width of the local-mean prefilter (`None`: compare raw intensities); at most
     /// [`MAX_WINDOW_RADIUS`].
     pub prefilter_radius: Option<u32>,
+    /// The quality matcher's own parameters (its range is taken from `min_disparity` and
+    /// `num_disparities` above).
+    pub sgm: super::sgm::SgmParams,
 }
 
 impl Default for DisparityParams {
@@ -82,6 +85,7 @@ impl Default for DisparityParams {
             min_texture: 0.0,
             subpixel: true,
             prefilter_radius: Some(7),
+            sgm: super::sgm::SgmParams::default(),
         }
     }
 }

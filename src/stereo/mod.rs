@@ -11,6 +11,7 @@ pub mod eval;
 pub mod points;
 pub mod rectify;
 pub mod remap;
+pub mod sgm;
 
 use image::GrayImage;
 
@@ -66,9 +67,14 @@ pub fn compute_disparity(
 ) -> Result<DisparityMap, DisparityError> {
     match params.mode {
         DisparityMode::Fast => disparity::block_match(left, right, params),
-        DisparityMode::Quality => Err(DisparityError::Quality(
-            "the quality matcher is not built yet".into(),
-        )),
+        DisparityMode::Quality => {
+            let sgm = sgm::SgmParams {
+                min_disparity: params.min_disparity,
+                num_disparities: params.num_disparities,
+                ..params.sgm.clone()
+            };
+            sgm::sgm_disparity(left, right, &sgm).map_err(|e| DisparityError::Quality(e.to_string()))
+        }
     }
 }
 
