@@ -1,4 +1,4 @@
-//! Disparity benchmarks on simulated rectified pairs (`sim::pair::ideal_pair`: the reef seen
+//! Disparity benchmarks (fast and quality modes) and the rectifying remap on simulated rectified pairs (`sim::pair::ideal_pair`: the reef seen
 //! from 1.6 m, 10 cm baseline), sizes swept; 64 disparities at 640x480 as the issue asks.
 //!
 //! `cargo bench --bench stereo`
@@ -17,8 +17,10 @@ fn disparity(c: &mut Criterion) {
         (1024, 768, 928.0, 96),
     ] {
         let pair = ideal_pair(w, h, focal, 0.1, 1.6, 7);
-        {
-            let mode = DisparityMode::Fast;
+        for mode in [DisparityMode::Fast, DisparityMode::Quality] {
+            if mode == DisparityMode::Quality && w > 640 {
+                continue;
+            }
             let params = DisparityParams {
                 mode,
                 num_disparities: disparities,
@@ -37,5 +39,26 @@ fn disparity(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, disparity);
+fn rectify(c: &mut Criterion) {
+    use reefmap::rig::rigfile::Rig;
+    use reefmap::stereo::rectify::{Rectification, RectifyParams};
+    let rig = Rig::load("aquasensor-v1").expect("shipped rig");
+    let mut group = c.benchmark_group("rectify");
+    group.sample_size(20);
+    group.bench_function("new/aquasensor-v1", |b| {
+        b.iter(|| {
+            Rectification::new(&rig.calib, &[0, 1, 2], &RectifyParams::default())
+                .expect("rectification")
+        })
+    });
+    let rect = Rectification::new(&rig.calib, &[0, 1, 2], &RectifyParams::default())
+        .expect("rectification");
+    let pair = ideal_pair(640, 480, 580.0, 0.1, 1.6, 7);
+    group.bench_function("remap/640x480", |b| {
+        b.iter(|| rect.remap(1, &pair.left).expect("remap"))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, disparity, rectify);
 criterion_main!(benches);

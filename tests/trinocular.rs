@@ -15,19 +15,13 @@ use reefmap::stereo::rectify::{Rectification, RectifyParams};
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 
-#[test]
-fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
-    let rig = Rig::load("aquasensor-v1").unwrap();
-    let params = SimParams {
-        seconds: 2.0,
-        seed: 21,
-        ..SimParams::default()
-    };
-    let mut world = World::new(&rig, &params).unwrap();
-    // The reef alone: fish and marine snow are the ego-motion's outliers, not the matcher's.
-    world.fish.clear();
-    world.snow.clear();
-    let t = 1.0;
+/// bad-N scores of (horizontal pair, vertical pair, fused) at dive time `t`.
+fn scores_at(
+    rig: &Rig,
+    world: &World,
+    rect: &Rectification,
+    t: f64,
+) -> [reefmap::stereo::eval::DisparityScore; 3] {
     let scene = world.scene(t);
     let world_from_body = world.motion.state(t).world_from_body;
     let mut scratch = Scratch::new();
@@ -37,12 +31,12 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
         .iter()
         .enumerate()
         .map(|(i, c)| {
-            let mut rng = ChaCha8Rng::seed_from_u64(i as u64);
+            let mut rng = ChaCha8Rng::seed_from_u64(i as u64 + (t * 1000.0) as u64);
             render_view(
                 &scene,
                 &c.camera,
                 &(world_from_body * c.body_from_cam),
-                &sensor_for(&rig, i),
+                &sensor_for(rig, i),
                 &mut scratch,
                 &mut rng,
             )
@@ -50,7 +44,6 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
             .to_luma8()
         })
         .collect();
-    let rect = Rectification::new(&rig.calib, &[0, 1, 2], &RectifyParams::default()).unwrap();
     let rectified: Vec<image::GrayImage> =
         (0..3).map(|i| rect.remap(i, &images[i]).unwrap()).collect();
     let horizontal = rect
@@ -64,7 +57,6 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
         .find(|p| p.orientation == PairOrientation::Vertical)
         .unwrap();
     assert!(horizontal.baseline_m > 0.0 && vertical.baseline_m > 0.0);
-
     // Truth in the rectified reference frame, in units of the horizontal pair's disparity.
     let cam = rect.camera().clone();
     let world_from_rect = world_from_body * rect.body_from_rect(0).unwrap();
@@ -72,7 +64,7 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
         &scene,
         &cam,
         &world_from_rect,
-        &sensor_for(&rig, 0),
+        &sensor_for(rig, 0),
         &mut scratch,
         &mut ChaCha8Rng::seed_from_u64(9),
     );
@@ -108,7 +100,7 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
         &dp,
     )
     .unwrap();
-    let v_only_own = block_match_multi(
+    let v_own = block_match_multi(
         &rectified[0],
         &[Partner {
             image: &rectified[vertical.other],
@@ -119,8 +111,8 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
     )
     .unwrap();
     let v_only = DisparityMap {
-        data: v_only_own.data.iter().map(|d| d / ratio).collect(),
-        ..v_only_own
+        data: v_own.data.iter().map(|d| d / ratio).collect(),
+        ..v_own
     };
     let fused = block_match_multi(
         &rectified[0],
@@ -139,11 +131,27 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
         &dp,
     )
     .unwrap();
-    let (sh, sv, sf) = (
+    [
         score(&h_only, &truth, 4).unwrap(),
         score(&v_only, &truth, 4).unwrap(),
         score(&fused, &truth, 4).unwrap(),
-    );
+    ]
+}
+
+#[test]
+fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
+    let rig = Rig::load("aquasensor-v1").unwrap();
+    let params = SimParams {
+        seconds: 2.0,
+        seed: 21,
+        ..SimParams::default()
+    };
+    let mut world = World::new(&rig, &params).unwrap();
+    // The reef alone: fish and marine snow are the ego-motion's outliers, not the matcher's.
+    world.fish.clear();
+    world.snow.clear();
+    let rect = Rectification::new(&rig.calib, &[0, 1, 2], &RectifyParams::default()).unwrap();
+    let [sh, sv, sf] = scores_at(&rig, &world, &rect, 1.0);
     eprintln!("horizontal {sh:?}\nvertical {sv:?}\nfused {sf:?}");
     assert!(
         sf.bad_1 < sh.bad_1 && sf.bad_1 < sv.bad_1,
@@ -158,5 +166,51 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
         sf.bad_2,
         sh.bad_2,
         sv.bad_2
+    );
+}
+
+/// The default dive (seed 1, fish and marine snow included), ten frames spread over its 20 s:
+/// fused bad pixels below either pair's on average. Prints the table of the closing note.
+#[test]
+fn trinocular_fusion_on_the_default_dive() {
+    let rig = Rig::load("aquasensor-v1").unwrap();
+    let world = World::new(&rig, &SimParams::default()).unwrap();
+    let rect = Rectification::new(&rig.calib, &[0, 1, 2], &RectifyParams::default()).unwrap();
+    let mut sums = [[0.0f64; 5]; 3];
+    let n = 10;
+    for k in 0..n {
+        let scores = scores_at(&rig, &world, &rect, 1.0 + 1.9 * k as f64);
+        for (sum, s) in sums.iter_mut().zip(scores) {
+            sum[0] += s.bad_1 / n as f64;
+            sum[1] += s.bad_2 / n as f64;
+            sum[2] += s.mae_px / n as f64;
+            sum[3] += s.coverage / n as f64;
+            sum[4] += s.bad_4 / n as f64;
+        }
+    }
+    for (name, s) in ["horizontal", "vertical", "fused"].iter().zip(&sums) {
+        eprintln!(
+            "{name:>10}: bad-1 {:.2} %, bad-2 {:.2} %, bad-4 {:.2} %, coverage {:.2} %, MAE {:.3} px",
+            100.0 * s[0],
+            100.0 * s[1],
+            100.0 * s[4],
+            100.0 * s[3],
+            s[2]
+        );
+    }
+    let [h, v, f] = sums;
+    assert!(
+        f[1] < h[1] && f[1] < v[1],
+        "bad-2: fused {} vs {} / {}",
+        f[1],
+        h[1],
+        v[1]
+    );
+    assert!(
+        f[0] < h[0] && f[0] < v[0],
+        "bad-1: fused {} vs {} / {}",
+        f[0],
+        h[0],
+        v[0]
     );
 }

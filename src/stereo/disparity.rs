@@ -270,6 +270,11 @@ fn diff_row(
 ) {
     let (w, h) = (reference.w, reference.h);
     let l = &reference.px[y * w..(y + 1) * w];
+    let (truncate, outside) = if partners.len() > 1 {
+        (TRUNCATE_MULTI, TRUNCATE_MULTI)
+    } else {
+        (u16::MAX, OUT_OF_IMAGE)
+    };
     out.fill(0);
     for p in partners {
         let px = &p.plane.px;
@@ -279,9 +284,9 @@ fn diff_row(
                 for (x, o) in out.iter_mut().enumerate() {
                     let xr = x as i32 - shift(x);
                     *o += if xr >= 0 && (xr as usize) < w {
-                        u16::from(l[x].abs_diff(row[xr as usize]))
+                        u16::from(l[x].abs_diff(row[xr as usize])).min(truncate)
                     } else {
-                        OUT_OF_IMAGE
+                        outside
                     };
                 }
             }
@@ -289,9 +294,9 @@ fn diff_row(
                 for (x, o) in out.iter_mut().enumerate() {
                     let yr = y as i32 - shift(x);
                     *o += if yr >= 0 && (yr as usize) < h {
-                        u16::from(l[x].abs_diff(px[yr as usize * w + x]))
+                        u16::from(l[x].abs_diff(px[yr as usize * w + x])).min(truncate)
                     } else {
-                        OUT_OF_IMAGE
+                        outside
                     };
                 }
             }
@@ -304,7 +309,7 @@ fn diff_row(
                     };
                     let i0 = pos.floor();
                     if i0 < 0.0 || i0 as usize + 1 >= limit {
-                        *o += OUT_OF_IMAGE;
+                        *o += outside;
                         continue;
                     }
                     let (i0, f) = (i0 as usize, pos - i0);
@@ -313,12 +318,19 @@ fn diff_row(
                         Along::Y => (px[i0 * w + x], px[(i0 + 1) * w + x]),
                     };
                     let v = f32::from(a) + f * (f32::from(b) - f32::from(a));
-                    *o += (f32::from(l[x]) - v).abs().round() as u16;
+                    *o += ((f32::from(l[x]) - v).abs().round() as u16).min(truncate);
                 }
             }
         }
     }
 }
+
+/// With several partners, the largest absolute difference one pair's pixel contributes
+/// (truncated AD): where one partner sees something else (marine snow, a fish, an occlusion)
+/// that pair costs no more than this, so the other pairs' evidence still decides. A single
+/// pair is not truncated: clipping flattens the cost around its minimum and biases the
+/// sub-pixel fit (0.1 px on a strongly textured plane).
+const TRUNCATE_MULTI: u16 = 24;
 
 /// Cost of a pixel whose match falls outside the other image.
 const OUT_OF_IMAGE: u16 = 64;
@@ -489,36 +501,43 @@ fn refine(
     for row in filled.chunks_mut(cw) {
         fill_row(row);
     }
-    let parent = |x: usize, y: usize| ((x / 2).min(cw - 1), (y / 2).min(ch - 1));
     // Two hypotheses per pixel: the smallest and the largest doubled disparity among the 3x3
     // parents, so that a pixel next to a depth edge can take either side's surface (a single
     // parent would drag the background's disparity over the foreground's edge, or back).
     let hypotheses: [Vec<i32>; 2] = {
-        let mut lo = vec![d_lo; w * h];
-        let mut hi = vec![d_lo; w * h];
-        lo.par_chunks_mut(w)
-            .zip(hi.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(y, (lo, hi))| {
-                for x in 0..w {
-                    let (px, py) = parent(x, y);
-                    let (mut a, mut b) = (f32::INFINITY, f32::NEG_INFINITY);
-                    for yy in py.saturating_sub(1)..=(py + 1).min(ch - 1) {
-                        for xx in px.saturating_sub(1)..=(px + 1).min(cw - 1) {
-                            let d = filled[yy * cw + xx];
-                            if d.is_finite() {
-                                a = a.min(d);
-                                b = b.max(d);
-                            }
+        // The 3x3 minimum and maximum at the coarse level, doubled, then read by each child.
+        let mut coarse_lo = vec![d_lo; cw * ch];
+        let mut coarse_hi = vec![d_lo; cw * ch];
+        for py in 0..ch {
+            for px in 0..cw {
+                let (mut a, mut b) = (f32::INFINITY, f32::NEG_INFINITY);
+                for yy in py.saturating_sub(1)..=(py + 1).min(ch - 1) {
+                    for &d in
+                        &filled[yy * cw + px.saturating_sub(1)..=yy * cw + (px + 1).min(cw - 1)]
+                    {
+                        if d.is_finite() {
+                            a = a.min(d);
+                            b = b.max(d);
                         }
                     }
-                    if a.is_finite() {
-                        lo[x] = (2.0 * a).round() as i32;
-                        hi[x] = (2.0 * b).round() as i32;
-                    }
+                }
+                if a.is_finite() {
+                    coarse_lo[py * cw + px] = (2.0 * a).round() as i32;
+                    coarse_hi[py * cw + px] = (2.0 * b).round() as i32;
+                }
+            }
+        }
+        let up = |c: &[i32]| -> Vec<i32> {
+            let mut out = vec![d_lo; w * h];
+            out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+                let src = &c[(y / 2).min(ch - 1) * cw..];
+                for (x, v) in row.iter_mut().enumerate() {
+                    *v = src[(x / 2).min(cw - 1)];
                 }
             });
-        [lo, hi]
+            out
+        };
+        [up(&coarse_lo), up(&coarse_hi)]
     };
     let n_o = (2 * rr + 1) as usize;
     let n_c = 2 * n_o;
@@ -527,44 +546,47 @@ fn refine(
         let p = &hypotheses[hyp][y * w..(y + 1) * w];
         diff_row(left, partners, y, out, |x| p[x] + delta);
     };
-    bands(h)
-        .into_par_iter()
-        .flat_map_iter(|(y0, y1)| {
+    let mut out = vec![f32::INFINITY; w * h];
+    out.par_chunks_mut(BAND_ROWS * w)
+        .zip(bands(h))
+        .for_each(|(dst, (y0, y1))| {
             let rows = y1 - y0;
             let costs = band_costs(w, h, r, y0, y1, n_c, &diff);
-            let hypotheses = &hypotheses;
-            (y0 * w..y1 * w).map(move |i| {
-                let (x, y) = (i % w, i / w);
-                let (px, py) = parent(x, y);
-                if !coarse[py * cw + px].is_finite() {
-                    return f32::INFINITY;
-                }
-                let cost = |c: usize| costs[(c * rows + y - y0) * w + x];
-                let (mut best, mut cb) = (u16::MAX, 0);
-                for c in 0..n_c {
-                    if cost(c) < best {
-                        best = cost(c);
-                        cb = c;
+            for y in y0..y1 {
+                let crow = &coarse[(y / 2).min(ch - 1) * cw..];
+                for x in 0..w {
+                    if !crow[(x / 2).min(cw - 1)].is_finite() {
+                        continue;
                     }
+                    let base = (y - y0) * w + x;
+                    let cost = |c: usize| costs[c * rows * w + base];
+                    let (mut best, mut cb) = (u16::MAX, 0);
+                    for c in 0..n_c {
+                        let v = cost(c);
+                        if v < best {
+                            best = v;
+                            cb = c;
+                        }
+                    }
+                    let (hyp, kb) = (cb / n_o, cb % n_o);
+                    let d = hypotheses[hyp][y * w + x] + kb as i32 - rr;
+                    let inside = match along {
+                        Along::X => x as i32 >= d,
+                        Along::Y => y as i32 >= d,
+                    };
+                    if d < d_lo || d > d_hi || !inside {
+                        continue;
+                    }
+                    let sub = if params.subpixel && kb > 0 && kb + 1 < n_o {
+                        equiangular(cost(cb - 1), best, cost(cb + 1))
+                    } else {
+                        0.0
+                    };
+                    dst[base] = d as f32 + sub;
                 }
-                let (hyp, kb) = (cb / n_o, cb % n_o);
-                let d = hypotheses[hyp][i] + kb as i32 - rr;
-                let inside = match along {
-                    Along::X => x as i32 >= d,
-                    Along::Y => y as i32 >= d,
-                };
-                if d < d_lo || d > d_hi || !inside {
-                    return f32::INFINITY;
-                }
-                let sub = if params.subpixel && kb > 0 && kb + 1 < n_o {
-                    equiangular(cost(cb - 1), best, cost(cb + 1))
-                } else {
-                    0.0
-                };
-                d as f32 + sub
-            })
-        })
-        .collect()
+            }
+        });
+    out
 }
 
 /// Offset of the minimum of the symmetric V through `(−1, a)`, `(0, b)`, `(1, c)` (the

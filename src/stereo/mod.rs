@@ -73,7 +73,8 @@ pub fn compute_disparity(
                 num_disparities: params.num_disparities,
                 ..params.sgm.clone()
             };
-            sgm::sgm_disparity(left, right, &sgm).map_err(|e| DisparityError::Quality(e.to_string()))
+            sgm::sgm_disparity(left, right, &sgm)
+                .map_err(|e| DisparityError::Quality(e.to_string()))
         }
     }
 }
