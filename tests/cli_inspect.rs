@@ -1,36 +1,16 @@
 //! `reefmap inspect` run as a binary, on a folder written here (hermetic) and on the shared real
 //! data (`REEFMAP_DATA`; those tests are ignored without it: run them with `--include-ignored`).
 
+mod common;
+use common::{data, reefmap};
+
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use image::{GrayImage, Luma, Rgb, RgbImage};
 use serde_json::Value;
 
 // ---------------------------------------------------------------- helpers
-
-/// `$REEFMAP_DATA/rel`; panics when the variable is unset and fails when the file is missing.
-fn data(rel: &str) -> PathBuf {
-    let Some(root) = std::env::var_os("REEFMAP_DATA") else {
-        panic!("set REEFMAP_DATA to the shared data folder (../shared/data) to run this test");
-    };
-    let path = Path::new(&root).join(rel);
-    assert!(
-        path.exists(),
-        "{} is missing (REEFMAP_DATA = {})",
-        path.display(),
-        Path::new(&root).display()
-    );
-    path
-}
-
-fn reefmap(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_reefmap"))
-        .args(args)
-        .output()
-        .expect("run the reefmap binary")
-}
 
 /// Run `reefmap inspect PATH --json`, check it succeeded and printed one JSON object only.
 fn inspect_json(path: &Path) -> Value {

@@ -1,28 +1,14 @@
 //! `reefmap stereo` as a binary: PFM / PNG output, `--json` keys, scoring against Middlebury
 //! ground truth (with `REEFMAP_DATA`), and bad input.
 
+mod common;
+use common::{data, reefmap};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use reefmap::io::pfm::read_pfm;
 use reefmap::stereo::eval::{read_ground_truth, score};
 use serde_json::Value;
-
-fn reefmap(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_reefmap"))
-        .args(args)
-        .output()
-        .expect("run the reefmap binary")
-}
-
-fn data(rel: &str) -> PathBuf {
-    let Some(root) = std::env::var_os("REEFMAP_DATA") else {
-        panic!("set REEFMAP_DATA to the shared data folder (../shared/data) to run this test");
-    };
-    let path = Path::new(&root).join(rel);
-    assert!(path.exists(), "{} is missing", path.display());
-    path
-}
 
 /// A rectified pair with a constant disparity of 9 px over random blobs.
 fn write_pair(dir: &Path) -> (PathBuf, PathBuf) {

@@ -1,6 +1,9 @@
 //! The EuRoC/ASL reader on folders written here (hermetic) and on the shared real data
 //! (`REEFMAP_DATA`; those tests are ignored without it: run them with `--include-ignored`).
 
+mod common;
+use common::data;
+
 use std::fs;
 use std::path::{Path, PathBuf};
 
@@ -11,21 +14,6 @@ use reefmap::rig::calib::PairOrientation;
 use reefmap::rig::{ImuKind, Medium};
 
 // ---------------------------------------------------------------- helpers
-
-/// `$REEFMAP_DATA/rel`; panics when the variable is unset and fails when the file is missing.
-fn data(rel: &str) -> PathBuf {
-    let Some(root) = std::env::var_os("REEFMAP_DATA") else {
-        panic!("set REEFMAP_DATA to the shared data folder (../shared/data) to run this test");
-    };
-    let path = Path::new(&root).join(rel);
-    assert!(
-        path.exists(),
-        "{} is missing (REEFMAP_DATA = {})",
-        path.display(),
-        Path::new(&root).display()
-    );
-    path
-}
 
 fn read(path: &Path) -> EurocRecording {
     match read_euroc(path, &ReadOptions::default()) {

@@ -6,6 +6,8 @@
 //! Run with `REEFMAP_DATA=/path/to/data cargo test --release --test sgm_middlebury -- --ignored`
 //! (`--nocapture` shows the table and the timings).
 
+mod common;
+
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -72,9 +74,7 @@ fn pair(name: &str) -> &'static Pair {
 }
 
 fn data_dir() -> PathBuf {
-    let root = std::env::var_os("REEFMAP_DATA")
-        .unwrap_or_else(|| panic!("set REEFMAP_DATA to the shared data folder"));
-    PathBuf::from(root).join("middlebury")
+    common::data("middlebury")
 }
 
 fn gray(path: &std::path::Path) -> GrayImage {

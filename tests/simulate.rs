@@ -1,21 +1,16 @@
 //! `reefmap simulate` end to end: the written dive reads back with `inspect` and the EuRoC
 //! reader, its IMU agrees with its ground truth, and the same seed gives the same bytes.
 
+mod common;
+use common::reefmap;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use nalgebra::UnitQuaternion;
 use reefmap::io::euroc::{ReadOptions, read_euroc};
 use reefmap::io::tum::read_tum;
 use serde_json::Value;
-
-fn reefmap(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_reefmap"))
-        .args(args)
-        .output()
-        .expect("run the reefmap binary")
-}
 
 fn simulate(out: &Path, extra: &[&str]) -> Value {
     let mut args = vec!["simulate", "--out", out.to_str().unwrap(), "--json"];

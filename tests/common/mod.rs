@@ -1,0 +1,29 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// `$REEFMAP_DATA/rel`: panics when the variable is unset (the data tests are `#[ignore]`d
+/// without it and say so) and fails when the file is missing, never passing silently.
+pub fn data(rel: &str) -> PathBuf {
+    let Some(root) = std::env::var_os("REEFMAP_DATA") else {
+        panic!("set REEFMAP_DATA to the shared data folder (../shared/data) to run this test");
+    };
+    let path = Path::new(&root).join(rel);
+    assert!(
+        path.exists(),
+        "{} is missing (REEFMAP_DATA = {})",
+        path.display(),
+        Path::new(&root).display()
+    );
+    path
+}
+
+/// Run the real `reefmap` binary.
+pub fn reefmap(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_reefmap"))
+        .args(args)
+        .output()
+        .expect("run the reefmap binary")
+}
