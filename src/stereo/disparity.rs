@@ -221,15 +221,18 @@ fn band_costs(
         }
         for y in y0..y1 {
             let dst = &mut out[(c * rows + y - y0) * w..(c * rows + y - y0 + 1) * w];
-            let mut acc: u16 = col[..=r.min(w - 1)].iter().sum();
-            for x in 0..w {
-                dst[x] = acc;
-                if x + r + 1 < w {
-                    acc += col[x + r + 1];
+            // Interior: 2r+1 shifted slice additions (vectorised); borders: clipped windows.
+            if w > 2 * r {
+                let n = w - 2 * r;
+                dst[r..r + n].copy_from_slice(&col[..n]);
+                for k in 1..=2 * r {
+                    for (d, &v) in dst[r..r + n].iter_mut().zip(&col[k..k + n]) {
+                        *d += v;
+                    }
                 }
-                if x >= r {
-                    acc -= col[x - r];
-                }
+            }
+            for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+                dst[x] = col[x.saturating_sub(r)..=(x + r).min(w - 1)].iter().sum();
             }
             // Slide down: row y - r leaves the window, row y + r + 1 enters (the same slot).
             let k = (y + r + 1) % win;
