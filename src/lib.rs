@@ -16,3 +16,4 @@ pub mod io;
 pub mod rig;
 pub mod sim;
 pub mod stereo;
+pub mod track;

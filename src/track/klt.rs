@@ -1,0 +1,435 @@
+//! Pyramidal Lucas-Kanade tracking (Bouguet, "Pyramidal implementation of the Lucas Kanade
+//! feature tracker", Intel 2000; OpenCV `calcOpticalFlowPyrLK`).
+//!
+//! Each level of the pyramid is the previous one smoothed with the 5-tap binomial kernel
+//! `[1 4 6 4 1] / 16` and decimated by 2. At the coarsest level the displacement guess `g`
+//! (zero, or a prediction such as the gyro's) is refined by Gauss-Newton iterations on the
+//! window's brightness constancy: `G v = b`, `G = sum [Ix² IxIy; IxIy Iy²]` from the template's
+//! gradients, `b = sum (T - J(x + g + v)) [Ix, Iy]`, until the step is below `epsilon_px` or
+//! `max_iterations`; then `g = 2 (g + v)` seeds the next finer level. All samples are bilinear,
+//! so the result is sub-pixel. A track is kept only if tracking back from its end lands within
+//! `fb_threshold_px` of its start (forward-backward check, Kalal et al. 2010), its window is
+//! textured (`min_eigen`, the smaller eigenvalue of `G` per window pixel), and its mean absolute
+//! residual is below `max_residual`.
+
+use image::GrayImage;
+use nalgebra::{Matrix2, Vector2};
+use rayon::prelude::*;
+
+use super::ImageF32;
+
+/// Tracker parameters.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KltParams {
+    /// Half width of the window: `(2r+1)²` pixels.
+    pub window_radius: usize,
+    /// Pyramid levels above full resolution.
+    pub levels: usize,
+    pub max_iterations: usize,
+    pub epsilon_px: f32,
+    pub fb_threshold_px: f32,
+    /// Smallest eigenvalue of `G` per window pixel (gray levels² per px²).
+    pub min_eigen: f32,
+    /// Largest mean absolute brightness residual at the end (gray levels).
+    pub max_residual: f32,
+}
+
+impl Default for KltParams {
+    fn default() -> Self {
+        Self {
+            window_radius: 7,
+            levels: 3,
+            max_iterations: 30,
+            epsilon_px: 0.01,
+            fb_threshold_px: 0.5,
+            min_eigen: 0.5,
+            max_residual: 20.0,
+        }
+    }
+}
+
+/// One level: the image and its central-difference gradients.
+#[derive(Debug, Clone)]
+struct Level {
+    img: ImageF32,
+    gx: ImageF32,
+    gy: ImageF32,
+}
+
+/// An image pyramid with gradients, built once per frame and reused for every point.
+#[derive(Debug, Clone)]
+pub struct Pyramid {
+    levels: Vec<Level>,
+}
+
+fn gradients(img: &ImageF32) -> (ImageF32, ImageF32) {
+    let (w, h) = (img.width, img.height);
+    let mut gx = vec![0.0; w * h];
+    let mut gy = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            gx[y * w + x] = (img.at(xr, y) - img.at(xl, y)) / (xr - xl).max(1) as f32;
+            gy[y * w + x] = (img.at(x, yd) - img.at(x, yu)) / (yd - yu).max(1) as f32;
+        }
+    }
+    (
+        ImageF32 {
+            width: w,
+            height: h,
+            data: gx,
+        },
+        ImageF32 {
+            width: w,
+            height: h,
+            data: gy,
+        },
+    )
+}
+
+fn downsample(img: &ImageF32) -> ImageF32 {
+    let (w, h) = (img.width, img.height);
+    let k = [1.0f32, 4.0, 6.0, 4.0, 1.0];
+    let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    let mut tmp = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            tmp[y * w + x] = (0..5)
+                .map(|i| k[i] * img.at(clamp(x as isize + i as isize - 2, w), y))
+                .sum::<f32>()
+                / 16.0;
+        }
+    }
+    let (nw, nh) = (w.div_ceil(2), h.div_ceil(2));
+    let mut out = vec![0.0; nw * nh];
+    for y in 0..nh {
+        for x in 0..nw {
+            out[y * nw + x] = (0..5)
+                .map(|i| k[i] * tmp[clamp(2 * y as isize + i as isize - 2, h) * w + 2 * x])
+                .sum::<f32>()
+                / 16.0;
+        }
+    }
+    ImageF32 {
+        width: nw,
+        height: nh,
+        data: out,
+    }
+}
+
+impl Pyramid {
+    /// Build `levels` levels above the image (fewer if the image gets too small).
+    pub fn new(img: &GrayImage, levels: usize) -> Self {
+        let mut imgs = vec![ImageF32::from_gray(img)];
+        for _ in 0..levels {
+            let last = &imgs[imgs.len() - 1];
+            if last.width < 16 || last.height < 16 {
+                break;
+            }
+            let next = downsample(last);
+            imgs.push(next);
+        }
+        let levels = imgs
+            .into_iter()
+            .map(|img| {
+                let (gx, gy) = gradients(&img);
+                Level { img, gx, gy }
+            })
+            .collect();
+        Self { levels }
+    }
+
+    /// The full-resolution image.
+    pub fn base(&self) -> &ImageF32 {
+        &self.levels[0].img
+    }
+}
+
+/// A point followed from one frame into the next.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Track {
+    pub id: u64,
+    pub from: Vector2<f64>,
+    pub to: Vector2<f64>,
+    /// Mean absolute brightness residual of the window at `to` (gray levels).
+    pub residual: f32,
+    /// Distance between `from` and the point tracked back from `to` (px).
+    pub fb_error_px: f32,
+}
+
+/// Track `p` from `prev` into `next` starting from the displacement `guess`: the end point and
+/// its residual, or `None` (untextured window, left the image, did not converge).
+pub fn track_point(
+    prev: &Pyramid,
+    next: &Pyramid,
+    p: Vector2<f64>,
+    guess: Vector2<f64>,
+    params: &KltParams,
+) -> Option<(Vector2<f64>, f32)> {
+    let top = prev
+        .levels
+        .len()
+        .min(next.levels.len())
+        .min(params.levels + 1)
+        - 1;
+    let r = params.window_radius as isize;
+    let n = ((2 * r + 1) * (2 * r + 1)) as usize;
+    let mut g = guess.cast::<f32>() / (1u32 << top) as f32;
+    let mut template = vec![0.0f32; n];
+    let mut grad = vec![(0.0f32, 0.0f32); n];
+    let mut residual = 0.0;
+    for level in (0..=top).rev() {
+        let step = refine_level(
+            &prev.levels[level],
+            &next.levels[level],
+            p,
+            g,
+            level,
+            params,
+            &mut template,
+            &mut grad,
+        );
+        match (step, level) {
+            (Some((v, res)), _) => {
+                residual = res;
+                g = if level > 0 { (g + v) * 2.0 } else { g + v };
+            }
+            // A coarse level too flat or too close to the border to refine keeps the guess
+            // (as OpenCV does); only full resolution decides.
+            (None, l) if l > 0 => g *= 2.0,
+            (None, _) => return None,
+        }
+    }
+    let end = Vector2::new(p.x + f64::from(g.x), p.y + f64::from(g.y));
+    let last = &next.levels[0].img;
+    let inside = end.x >= 0.0
+        && end.y >= 0.0
+        && end.x <= (last.width - 1) as f64
+        && end.y <= (last.height - 1) as f64;
+    inside.then_some((end, residual))
+}
+
+/// Gauss-Newton refinement of the displacement at one level: the step `v` added to the guess
+/// `g` (both in this level's pixels) and the final mean absolute residual.
+#[allow(clippy::too_many_arguments)]
+fn refine_level(
+    a: &Level,
+    b: &Level,
+    p: Vector2<f64>,
+    g: Vector2<f32>,
+    level: usize,
+    params: &KltParams,
+    template: &mut [f32],
+    grad: &mut [(f32, f32)],
+) -> Option<(Vector2<f32>, f32)> {
+    let r = params.window_radius as isize;
+    let n = template.len();
+    let scale = (1u32 << level) as f32;
+    let pl = Vector2::new(p.x as f32 / scale, p.y as f32 / scale);
+    let mut gm = Matrix2::<f32>::zeros();
+    let mut k = 0;
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let (x, y) = (pl.x + dx as f32, pl.y + dy as f32);
+            let t = a.img.sample(x, y)?;
+            let (ix, iy) = (a.gx.sample(x, y)?, a.gy.sample(x, y)?);
+            template[k] = t;
+            grad[k] = (ix, iy);
+            gm[(0, 0)] += ix * ix;
+            gm[(0, 1)] += ix * iy;
+            gm[(1, 1)] += iy * iy;
+            k += 1;
+        }
+    }
+    gm[(1, 0)] = gm[(0, 1)];
+    let (gxx, gxy, gyy) = (gm[(0, 0)], gm[(0, 1)], gm[(1, 1)]);
+    let min_eig = 0.5 * (gxx + gyy) - (0.25 * (gxx - gyy).powi(2) + gxy * gxy).sqrt();
+    if min_eig / (n as f32) < params.min_eigen {
+        return None;
+    }
+    let inv = gm.try_inverse()?;
+    let mut v = Vector2::<f32>::zeros();
+    let mut residual = f32::INFINITY;
+    for _ in 0..params.max_iterations {
+        let mut bvec = Vector2::<f32>::zeros();
+        let mut k = 0;
+        let mut abs_sum = 0.0;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (x, y) = (pl.x + g.x + v.x + dx as f32, pl.y + g.y + v.y + dy as f32);
+                let j = b.img.sample(x, y)?;
+                let e = template[k] - j;
+                abs_sum += e.abs();
+                bvec.x += e * grad[k].0;
+                bvec.y += e * grad[k].1;
+                k += 1;
+            }
+        }
+        residual = abs_sum / n as f32;
+        let step = inv * bvec;
+        v += step;
+        if !(v.x.is_finite() && v.y.is_finite()) {
+            return None;
+        }
+        if step.norm() < params.epsilon_px {
+            break;
+        }
+    }
+    Some((v, residual))
+}
+
+/// Track every `(id, point)` from `prev` into `next`, with optional per-point displacement
+/// guesses, keeping those that pass the forward-backward, texture and residual checks. Points
+/// are independent, so the rayon-parallel result equals the serial one.
+pub fn track(
+    prev: &Pyramid,
+    next: &Pyramid,
+    points: &[(u64, Vector2<f64>)],
+    guesses: Option<&[Vector2<f64>]>,
+    params: &KltParams,
+) -> Vec<Track> {
+    points
+        .par_iter()
+        .enumerate()
+        .filter_map(|(i, &(id, p))| {
+            let guess = guesses
+                .and_then(|g| g.get(i).copied())
+                .unwrap_or_else(Vector2::zeros);
+            let (to, residual) = track_point(prev, next, p, guess, params)?;
+            if residual > params.max_residual {
+                return None;
+            }
+            let (back, _) = track_point(next, prev, to, p - to, params)?;
+            let fb = (back - p).norm() as f32;
+            (fb <= params.fb_threshold_px).then_some(Track {
+                id,
+                from: p,
+                to,
+                residual,
+                fb_error_px: fb,
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::features::{FeatureParams, good_features};
+
+    /// A texture and the same texture moved by `(dx, dy)` (bilinear resampling).
+    /// A multi-scale texture (fBm from 60 px down to 2 px) and the same texture moved by
+    /// `(dx, dy)`: content at `p` in the first image is at `p + (dx, dy)` in the second.
+    fn shifted_pair(w: u32, h: u32, dx: f32, dy: f32, seed: u64) -> (GrayImage, GrayImage) {
+        let at = |x: f32, y: f32| {
+            let v = crate::sim::noise::fbm(seed, f64::from(x), f64::from(y), 60.0, 6, 0.75);
+            (128.0 + 160.0 * v).round().clamp(0.0, 255.0) as u8
+        };
+        let a = GrayImage::from_fn(w, h, |x, y| image::Luma([at(x as f32, y as f32)]));
+        let b = GrayImage::from_fn(w, h, |x, y| image::Luma([at(x as f32 - dx, y as f32 - dy)]));
+        (a, b)
+    }
+
+    fn median_error(dx: f32, dy: f32, guess: Option<Vector2<f64>>) -> (f64, usize, usize) {
+        let (a, b) = shifted_pair(320, 240, dx, dy, 5);
+        let (pa, pb) = (Pyramid::new(&a, 3), Pyramid::new(&b, 3));
+        let feats = good_features(
+            pa.base(),
+            &FeatureParams {
+                border_px: 24,
+                ..FeatureParams::default()
+            },
+            &[],
+        );
+        let points: Vec<(u64, Vector2<f64>)> = feats
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (i as u64, f.pixel))
+            .collect();
+        let guesses = guess.map(|g| vec![g; points.len()]);
+        let tracks = track(&pa, &pb, &points, guesses.as_deref(), &KltParams::default());
+        let mut errs: Vec<f64> = tracks
+            .iter()
+            .map(|t| ((t.to - t.from) - Vector2::new(f64::from(dx), f64::from(dy))).norm())
+            .collect();
+        errs.sort_by(f64::total_cmp);
+        (errs[errs.len() / 2], tracks.len(), points.len())
+    }
+
+    #[test]
+    fn recovers_a_subpixel_shift() {
+        let (err, kept, total) = median_error(2.37, -1.61, None);
+        assert!(err < 0.05, "median error {err} px");
+        assert!(kept * 10 > total * 9, "{kept} of {total} kept");
+    }
+
+    #[test]
+    fn pyramid_recovers_a_large_shift_and_a_guess_helps() {
+        let (err, kept, total) = median_error(14.3, 9.8, None);
+        assert!(err < 0.05, "median error {err} px");
+        assert!(kept * 10 > total * 8, "{kept} of {total} kept");
+        let (err, kept_guess, _) = median_error(31.2, -22.6, Some(Vector2::new(30.0, -22.0)));
+        assert!(err < 0.05, "median error with a guess {err} px");
+        assert!(kept_guess * 10 > total * 8);
+    }
+
+    #[test]
+    fn forward_backward_check_rejects_an_occluded_point() {
+        let (a, mut b) = shifted_pair(200, 160, 1.5, 0.5, 6);
+        // Something (a fish) covers the neighbourhood of (100, 80) in the next frame.
+        for y in 70..92 {
+            for x in 90..112 {
+                b.put_pixel(
+                    x,
+                    y,
+                    image::Luma([if (x / 3 + y / 5) % 2 == 0 { 20 } else { 230 }]),
+                );
+            }
+        }
+        let (pa, pb) = (Pyramid::new(&a, 2), Pyramid::new(&b, 2));
+        let points = vec![
+            (0, Vector2::new(100.0, 80.0)),
+            (1, Vector2::new(40.0, 40.0)),
+        ];
+        let tracks = track(&pa, &pb, &points, None, &KltParams::default());
+        assert!(
+            tracks.iter().all(|t| t.id != 0),
+            "the occluded point survived: {tracks:?}"
+        );
+        assert!(tracks.iter().any(|t| t.id == 1), "the free point was lost");
+    }
+
+    #[test]
+    fn parallel_equals_serial_and_flat_windows_fail() {
+        let (a, b) = shifted_pair(200, 160, 3.2, 1.1, 7);
+        let (pa, pb) = (Pyramid::new(&a, 3), Pyramid::new(&b, 3));
+        let points: Vec<(u64, Vector2<f64>)> = (0..60)
+            .map(|i| {
+                (
+                    i,
+                    Vector2::new(30.0 + 2.3 * i as f64, 40.0 + 1.1 * i as f64),
+                )
+            })
+            .collect();
+        let par = track(&pa, &pb, &points, None, &KltParams::default());
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let ser = pool.install(|| track(&pa, &pb, &points, None, &KltParams::default()));
+        assert_eq!(par, ser);
+        let flat = Pyramid::new(&GrayImage::from_pixel(100, 100, image::Luma([90])), 2);
+        assert!(
+            track_point(
+                &flat,
+                &flat,
+                Vector2::new(50.0, 50.0),
+                Vector2::zeros(),
+                &KltParams::default()
+            )
+            .is_none()
+        );
+    }
+}
