@@ -13,6 +13,9 @@
 //! (`world_from_imu = world_from_cam * cam_from_imu`). Quaternions are Hamilton (`ij = k`,
 //! active rotation `q p q*`); metres and radians throughout.
 
+pub mod horn;
+pub mod lm;
+pub mod ransac;
 pub mod se3;
 pub mod so3;
 
