@@ -13,6 +13,7 @@
 pub mod cli;
 pub mod geometry;
 pub mod io;
+pub mod pipeline;
 pub mod rig;
 pub mod sim;
 pub mod stereo;

@@ -5,6 +5,7 @@
 //! with [`bad_input`]; everything else is an internal failure.
 
 pub mod inspect;
+pub mod process;
 pub mod simulate;
 pub mod stereo;
 
@@ -27,6 +28,8 @@ pub enum Command {
     /// Write a synthetic reef dive with exact ground truth (EuRoC/ASL folder).
     #[command(allow_negative_numbers = true)]
     Simulate(simulate::Args),
+    /// The main job: a recording (EuRoC/ASL folder) into a camera trajectory.
+    Process(process::Args),
     /// One disparity map of the first image of a pair (PFM or 16-bit PNG).
     Stereo(stereo::Args),
     /// Tell what a recording holds: streams, counts, rates, image sizes and encodings, gaps.
@@ -80,6 +83,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Simulate(args) => args.run(),
         Command::Inspect(args) => args.run(),
         Command::Stereo(args) => args.run(),
+        Command::Process(args) => args.run(),
     }
 }
 

@@ -1,0 +1,196 @@
+//! `reefmap process INPUT --out DIR [--calib FILE] [--mode trinocular|stereo] [--gt FILE]`:
+//! the main job on an EuRoC/ASL folder (a simulated dive or a real recording): stereo or
+//! trinocular visual odometry, written as `trajectory.tum` (body frame), `trajectory_cam0.tum`,
+//! `frames.csv` (per-frame status) and `summary.json`.
+
+use std::io::IsTerminal;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use nalgebra::Isometry3;
+use serde::Serialize;
+
+use super::{bad_argument, bad_input};
+use crate::io::euroc::{ReadOptions, read_euroc};
+use crate::io::tum::{StampedPose, read_tum, write_tum};
+use crate::pipeline::{AteSummary, StageMs, StereoOdometry, VoParams, ate_se3};
+use crate::rig::Calibration;
+use crate::rig::rigfile::Mode;
+
+/// Process a recording into a trajectory.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// An EuRoC/ASL folder (holding `mav0/`, or `mav0/` itself).
+    pub input: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Calibration to use instead of the recording's `sensor.yaml` files.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Processing mode (default: what the cameras allow).
+    #[arg(long, value_enum)]
+    pub mode: Option<Mode>,
+    /// Ground truth (TUM) to score against, when the recording carries none.
+    #[arg(long)]
+    pub gt: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Print `summary.json` on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct Summary {
+    frames: usize,
+    duration_s: f64,
+    wall_s: f64,
+    fps: f64,
+    mode: Mode,
+    keyframes: usize,
+    tracking_lost_frames: usize,
+    stage_ms: StageMs,
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    ate: Option<AteSummary>,
+}
+
+impl Args {
+    pub fn run(&self) -> anyhow::Result<()> {
+        let wall = Instant::now();
+        let rec = read_euroc(&self.input, &ReadOptions::default())
+            .map_err(|e| bad_input(&e.path, &e.kind))?;
+        let calib = match &self.calib {
+            Some(path) => Calibration::from_yaml_file(path).map_err(|e| bad_input(path, e))?,
+            None => rec.calibration.clone().ok_or_else(|| {
+                bad_input(
+                    &self.input,
+                    "no sensor.yaml calibration in the recording: give --calib FILE",
+                )
+            })?,
+        };
+        let n_cams = rec.cameras.len().min(calib.cameras.len());
+        let mode = self.mode.unwrap_or_else(|| Mode::for_cameras(n_cams));
+        let cameras: Vec<usize> = match mode {
+            Mode::Trinocular if n_cams >= 3 => vec![0, 1, 2],
+            Mode::Stereo if n_cams >= 2 => vec![0, 1],
+            Mode::Mono => {
+                return Err(bad_argument(
+                    "the monocular path is not built yet; use --mode stereo or trinocular",
+                ));
+            }
+            _ => {
+                return Err(bad_input(
+                    &self.input,
+                    format!("{mode:?} mode needs more cameras than the {n_cams} found"),
+                ));
+            }
+        };
+        let truth: Option<Vec<StampedPose>> = match (&self.gt, &rec.ground_truth) {
+            (Some(path), _) => Some(read_tum(path).map_err(|e| bad_input(path, e))?),
+            (None, Some(gt)) => Some(
+                gt.states
+                    .iter()
+                    .map(|s| StampedPose {
+                        t_ns: s.t_ns,
+                        world_from_frame: s.world_from_body,
+                    })
+                    .collect(),
+            ),
+            (None, None) => None,
+        };
+        let frames = rec.synchronised(crate::io::euroc::DEFAULT_SYNC_TOLERANCE_NS);
+        if frames.is_empty() {
+            return Err(bad_input(&self.input, "no synchronised camera frames"));
+        }
+        // Start at the ground truth's pose when there is one, so the outputs share its frame.
+        let start = truth
+            .as_ref()
+            .and_then(|t| {
+                t.iter()
+                    .min_by_key(|p| (p.t_ns - frames[0].t_ns).abs())
+                    .map(|p| p.world_from_frame)
+            })
+            .unwrap_or_else(Isometry3::identity);
+        let mut vo = StereoOdometry::new(&calib, &cameras, start, VoParams::default())
+            .map_err(|e| bad_input(self.calib.as_ref().unwrap_or(&self.input), e))?;
+        std::fs::create_dir_all(&self.out).map_err(|e| bad_input(&self.out, e))?;
+        let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
+        let bar = if show {
+            indicatif::ProgressBar::new(frames.len() as u64)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        for f in &frames {
+            let frame = f.load().map_err(|e| bad_input(&e.path, &e.kind))?;
+            let images: Vec<image::GrayImage> = cameras
+                .iter()
+                .map(|&i| frame.images[i].to_luma8())
+                .collect();
+            vo.push(f.t_ns, &images)?;
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let body_from_cam0 = calib.cameras[0].body_from_cam;
+        let cam0: Vec<StampedPose> = vo
+            .body_poses
+            .iter()
+            .map(|p| StampedPose {
+                t_ns: p.t_ns,
+                world_from_frame: p.world_from_frame * body_from_cam0,
+            })
+            .collect();
+        write_tum(&self.out.join("trajectory.tum"), &vo.body_poses)?;
+        write_tum(&self.out.join("trajectory_cam0.tum"), &cam0)?;
+        crate::io::atomic::write_atomic(&self.out.join("frames.csv"), |w| {
+            writeln!(w, "t_ns,tracks,correspondences,inliers,lost")?;
+            for s in &vo.statuses {
+                writeln!(
+                    w,
+                    "{},{},{},{},{}",
+                    s.t_ns,
+                    s.tracks,
+                    s.correspondences,
+                    s.inliers,
+                    u8::from(s.lost)
+                )?;
+            }
+            Ok(())
+        })?;
+        let wall_s = wall.elapsed().as_secs_f64();
+        let n = vo.body_poses.len();
+        let duration_s = (frames[frames.len() - 1].t_ns - frames[0].t_ns) as f64 * 1e-9;
+        let summary = Summary {
+            frames: n,
+            duration_s,
+            wall_s,
+            fps: n as f64 / wall_s.max(1e-9),
+            mode,
+            keyframes: n,
+            tracking_lost_frames: vo.statuses.iter().filter(|s| s.lost).count(),
+            stage_ms: vo.stage_ms,
+            ate: truth
+                .as_ref()
+                .and_then(|t| ate_se3(t, &vo.body_poses, 10_000_000)),
+        };
+        let text = serde_json::to_string_pretty(&summary)?;
+        crate::io::atomic::write_bytes_atomic(&self.out.join("summary.json"), text.as_bytes())?;
+        if self.json {
+            println!("{}", serde_json::to_string(&summary)?);
+        } else if !self.quiet {
+            println!(
+                "{} frames in {:.1} s ({:.1} fps), {} lost",
+                summary.frames, wall_s, summary.fps, summary.tracking_lost_frames
+            );
+            if let Some(a) = summary.ate {
+                println!(
+                    "ATE RMSE {:.4} m over {:.2} m of path ({:.2} %)",
+                    a.ate_rmse_m, a.path_length_m, a.ate_percent_of_path
+                );
+            }
+        }
+        Ok(())
+    }
+}

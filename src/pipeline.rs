@@ -1,0 +1,386 @@
+//! Orchestration of the stereo / trinocular path, frame by frame (no compute of its own):
+//! rectify every camera, disparity of the rectified reference image (multi-baseline for the
+//! trinocular rig), KLT tracks in the reference camera from the previous frame, 3D-3D
+//! correspondences from the disparities at both frames with the error model, RANSAC over
+//! Horn's closed form, Levenberg-Marquardt on the inliers, and the pose chained on.
+//!
+//! Frames where the motion cannot be estimated (too few tracks, no consensus) keep the
+//! previous frame's motion (constant velocity) and are counted as tracking-lost; features are
+//! re-detected when the tracks thin out. This is frame-to-frame odometry: keyframes, the IMU
+//! and the map come in later stages.
+
+use std::time::Instant;
+
+use image::GrayImage;
+use nalgebra::{Isometry3, Vector2};
+use rand::SeedableRng;
+use rand::rngs::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::geometry::horn::absolute_orientation;
+use crate::geometry::lm::{LmParams, PointPair, refine};
+use crate::geometry::ransac::{RansacParams, ransac_rigid};
+use crate::io::tum::StampedPose;
+use crate::rig::Calibration;
+use crate::rig::calib::PairOrientation;
+use crate::stereo::disparity::{Along, DisparityParams, Partner};
+use crate::stereo::points::{ErrorModel, RectifiedGeometry};
+use crate::stereo::rectify::{Rectification, RectifyError, RectifyParams};
+use crate::stereo::{DisparityMap, compute_disparity_multi};
+use crate::track::features::{FeatureParams, good_features};
+use crate::track::klt::{KltParams, Pyramid, track};
+
+/// Parameters of the odometry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VoParams {
+    pub disparity: DisparityParams,
+    pub features: FeatureParams,
+    pub klt: KltParams,
+    pub ransac: RansacParams,
+    pub lm: LmParams,
+    pub error_model: ErrorModel,
+    /// Re-detect features when fewer tracks than this survive.
+    pub min_tracks: usize,
+    pub seed: u64,
+}
+
+impl Default for VoParams {
+    fn default() -> Self {
+        Self {
+            disparity: DisparityParams::default(),
+            features: FeatureParams::default(),
+            klt: KltParams::default(),
+            ransac: RansacParams::default(),
+            lm: LmParams::default(),
+            error_model: ErrorModel::default(),
+            min_tracks: 300,
+            seed: 1,
+        }
+    }
+}
+
+/// Time spent per stage, summed over the frames (milliseconds).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StageMs {
+    pub rectify: f64,
+    pub disparity: f64,
+    pub tracks: f64,
+    pub motion: f64,
+}
+
+/// What happened at one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrameStatus {
+    pub t_ns: i64,
+    pub tracks: usize,
+    pub correspondences: usize,
+    pub inliers: usize,
+    pub lost: bool,
+}
+
+/// Errors setting up the odometry.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error("rectification: {0}")]
+    Rectify(#[from] RectifyError),
+    #[error("{0}")]
+    Setup(String),
+}
+
+/// The running odometry.
+pub struct StereoOdometry {
+    params: VoParams,
+    rect: Rectification,
+    geometry: RectifiedGeometry,
+    /// (rectified camera index in the remap, direction, baseline ratio) of each partner.
+    partners: Vec<(usize, Along, f32)>,
+    body_from_rect: Isometry3<f64>,
+    world_from_rect: Isometry3<f64>,
+    last_motion: Isometry3<f64>,
+    previous: Option<(Pyramid, DisparityMap)>,
+    points: Vec<(u64, Vector2<f64>)>,
+    next_id: u64,
+    rng: ChaCha8Rng,
+    pub stage_ms: StageMs,
+    pub statuses: Vec<FrameStatus>,
+    pub body_poses: Vec<StampedPose>,
+}
+
+impl StereoOdometry {
+    /// Set up for the cameras `cameras` of `calib` (reference first), starting at
+    /// `world_from_body` (identity, or the ground truth's first pose).
+    ///
+    /// # Errors
+    /// A calibration that cannot be rectified, or fewer than two cameras.
+    pub fn new(
+        calib: &Calibration,
+        cameras: &[usize],
+        world_from_body: Isometry3<f64>,
+        params: VoParams,
+    ) -> Result<Self, PipelineError> {
+        if cameras.len() < 2 {
+            return Err(PipelineError::Setup(
+                "stereo odometry needs at least two cameras".into(),
+            ));
+        }
+        let rect = Rectification::new(calib, cameras, &RectifyParams::default())?;
+        let mut pairs = rect.pairs().to_vec();
+        pairs.sort_by_key(|p| p.orientation != PairOrientation::Horizontal);
+        if pairs.iter().any(|p| p.baseline_m <= 0.0) {
+            return Err(PipelineError::Setup(
+                "partners must sit right of / below the reference camera".into(),
+            ));
+        }
+        let b0 = pairs[0].baseline_m;
+        let along0 = if pairs[0].orientation == PairOrientation::Horizontal {
+            Along::X
+        } else {
+            Along::Y
+        };
+        let partners = pairs
+            .iter()
+            .map(|p| {
+                let along = if p.orientation == PairOrientation::Horizontal {
+                    Along::X
+                } else {
+                    Along::Y
+                };
+                let index = cameras.iter().position(|&c| c == p.other).unwrap_or(0);
+                (index, along, (p.baseline_m / b0) as f32)
+            })
+            .collect();
+        if along0 != Along::X {
+            return Err(PipelineError::Setup(
+                "the first pair must be horizontal".into(),
+            ));
+        }
+        let cam = rect.camera();
+        let geometry = RectifiedGeometry {
+            focal_px: cam.fx,
+            cx: cam.cx,
+            cy: cam.cy,
+            baseline_m: b0,
+        };
+        let body_from_rect = rect
+            .body_from_rect(cameras[0])
+            .ok_or_else(|| PipelineError::Setup("no rectified reference".into()))?;
+        Ok(Self {
+            rng: ChaCha8Rng::seed_from_u64(params.seed),
+            params,
+            geometry,
+            partners,
+            body_from_rect,
+            world_from_rect: world_from_body * body_from_rect,
+            last_motion: Isometry3::identity(),
+            previous: None,
+            points: Vec::new(),
+            next_id: 0,
+            rect,
+            stage_ms: StageMs::default(),
+            statuses: Vec::new(),
+            body_poses: Vec::new(),
+        })
+    }
+
+    /// `body_from_rect` of the reference camera.
+    pub fn body_from_rect(&self) -> Isometry3<f64> {
+        self.body_from_rect
+    }
+
+    /// Process one synchronised frame (images in the order of `cameras` given to `new`).
+    ///
+    /// # Errors
+    /// Images that do not match the calibration.
+    pub fn push(&mut self, t_ns: i64, images: &[GrayImage]) -> Result<FrameStatus, PipelineError> {
+        let start = Instant::now();
+        let rectified = images
+            .iter()
+            .enumerate()
+            .map(|(i, img)| self.rect.remap(self.rect.cameras()[i], img))
+            .collect::<Result<Vec<_>, _>>()?;
+        let t1 = Instant::now();
+        let partners: Vec<Partner<'_>> = self
+            .partners
+            .iter()
+            .map(|&(i, along, ratio)| Partner {
+                image: &rectified[i],
+                along,
+                ratio,
+            })
+            .collect();
+        let disparity = compute_disparity_multi(&rectified[0], &partners, &self.params.disparity)
+            .map_err(|e| PipelineError::Setup(e.to_string()))?;
+        let t2 = Instant::now();
+        let pyramid = Pyramid::new(&rectified[0], self.params.klt.levels);
+        let mut status = FrameStatus {
+            t_ns,
+            tracks: 0,
+            correspondences: 0,
+            inliers: 0,
+            lost: false,
+        };
+        let mut motion = None;
+        let mut t3 = Instant::now();
+        if let Some((prev_pyr, prev_disp)) = &self.previous {
+            let tracks = track(prev_pyr, &pyramid, &self.points, None, &self.params.klt);
+            t3 = Instant::now();
+            status.tracks = tracks.len();
+            let pairs: Vec<PointPair> = tracks
+                .iter()
+                .filter_map(|t| {
+                    let da = disparity_at(prev_disp, &t.from)?;
+                    let db = disparity_at(&disparity, &t.to)?;
+                    let a = self.geometry.stereo_point(
+                        t.from.x,
+                        t.from.y,
+                        f64::from(da),
+                        &self.params.error_model,
+                        None,
+                    )?;
+                    let b = self.geometry.stereo_point(
+                        t.to.x,
+                        t.to.y,
+                        f64::from(db),
+                        &self.params.error_model,
+                        None,
+                    )?;
+                    Some(PointPair {
+                        p_in_a: a.p_in_rect,
+                        cov_a: a.cov_in_rect,
+                        p_in_b: b.p_in_rect,
+                        cov_b: b.cov_in_rect,
+                    })
+                })
+                .collect();
+            status.correspondences = pairs.len();
+            if let Ok(fit) = ransac_rigid(&pairs, &self.params.ransac, &mut self.rng) {
+                let inliers: Vec<PointPair> = pairs
+                    .iter()
+                    .zip(&fit.inliers)
+                    .filter(|(_, f)| **f)
+                    .map(|(p, _)| *p)
+                    .collect();
+                let report = refine(&fit.b_from_a, &inliers, &self.params.lm);
+                status.inliers = inliers.len();
+                motion = Some(report.b_from_a);
+            }
+            self.points = tracks.iter().map(|t| (t.id, t.to)).collect();
+        }
+        let t4 = Instant::now();
+        if self.previous.is_some() {
+            let cur_from_prev = match motion {
+                Some(m) => m,
+                None => {
+                    status.lost = true;
+                    self.last_motion
+                }
+            };
+            self.last_motion = cur_from_prev;
+            self.world_from_rect *= cur_from_prev.inverse();
+        }
+        if self.points.len() < self.params.min_tracks {
+            let avoid: Vec<Vector2<f64>> = self.points.iter().map(|p| p.1).collect();
+            let new = good_features(pyramid.base(), &self.params.features, &avoid);
+            for f in new {
+                self.points.push((self.next_id, f.pixel));
+                self.next_id += 1;
+            }
+        }
+        let t5 = Instant::now();
+        self.stage_ms.rectify += (t1 - start).as_secs_f64() * 1e3;
+        self.stage_ms.disparity += (t2 - t1).as_secs_f64() * 1e3;
+        self.stage_ms.tracks += ((t3 - t2) + (t5 - t4)).as_secs_f64() * 1e3;
+        self.stage_ms.motion += (t4 - t3).as_secs_f64() * 1e3;
+        self.previous = Some((pyramid, disparity));
+        self.body_poses.push(StampedPose {
+            t_ns,
+            world_from_frame: self.world_from_rect * self.body_from_rect.inverse(),
+        });
+        self.statuses.push(status);
+        Ok(status)
+    }
+}
+
+/// The disparity at a sub-pixel position: bilinear between the four neighbours when all are
+/// valid and agree within 1 px (no interpolation across depth edges).
+pub fn disparity_at(map: &DisparityMap, p: &Vector2<f64>) -> Option<f32> {
+    if !(p.x >= 0.0 && p.y >= 0.0) {
+        return None;
+    }
+    let (x0, y0) = (p.x.floor() as usize, p.y.floor() as usize);
+    let (fx, fy) = ((p.x - x0 as f64) as f32, (p.y - y0 as f64) as f32);
+    let (a, b, c, d) = (
+        map.get(x0, y0)?,
+        map.get(x0 + 1, y0)?,
+        map.get(x0, y0 + 1)?,
+        map.get(x0 + 1, y0 + 1)?,
+    );
+    let (lo, hi) = (a.min(b).min(c).min(d), a.max(b).max(c).max(d));
+    if hi - lo > 1.0 {
+        return None;
+    }
+    let top = a + fx * (b - a);
+    let bot = c + fx * (d - c);
+    Some(top + fy * (bot - top))
+}
+
+/// Absolute trajectory error after an SE(3) alignment of the estimated positions onto the
+/// ground truth (Horn), over poses matched by timestamp within `max_diff_ns`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct AteSummary {
+    pub matched: usize,
+    pub ate_rmse_m: f64,
+    pub ate_mean_m: f64,
+    pub ate_max_m: f64,
+    pub path_length_m: f64,
+    pub ate_percent_of_path: f64,
+}
+
+/// ATE of `estimate` against `truth`; `None` with fewer than 3 matches.
+pub fn ate_se3(
+    truth: &[StampedPose],
+    estimate: &[StampedPose],
+    max_diff_ns: i64,
+) -> Option<AteSummary> {
+    let mut gt = Vec::new();
+    let mut est = Vec::new();
+    for e in estimate {
+        let k = truth.partition_point(|g| g.t_ns < e.t_ns);
+        let best = [k.checked_sub(1), Some(k)]
+            .into_iter()
+            .flatten()
+            .filter(|&i| i < truth.len())
+            .min_by_key(|&i| (truth[i].t_ns - e.t_ns).abs())?;
+        if (truth[best].t_ns - e.t_ns).abs() <= max_diff_ns {
+            gt.push(truth[best].world_from_frame.translation.vector);
+            est.push(e.world_from_frame.translation.vector);
+        }
+    }
+    if gt.len() < 3 {
+        return None;
+    }
+    let align = absolute_orientation(&est, &gt, None).ok()?;
+    let errors: Vec<f64> = est
+        .iter()
+        .zip(&gt)
+        .map(|(e, g)| (g - (align.rotation * e + align.translation.vector)).norm())
+        .collect();
+    let n = errors.len() as f64;
+    let rmse = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let path: f64 = gt
+        .windows(2)
+        .map(|w| (w[1] - w[0]).norm())
+        .fold(0.0, |a, b| a + b);
+    Some(AteSummary {
+        matched: errors.len(),
+        ate_rmse_m: rmse,
+        ate_mean_m: errors.iter().sum::<f64>() / n,
+        ate_max_m: errors.iter().copied().fold(0.0, f64::max),
+        path_length_m: path,
+        ate_percent_of_path: if path > 0.0 {
+            100.0 * rmse / path
+        } else {
+            f64::NAN
+        },
+    })
+}

@@ -1,0 +1,79 @@
+//! `reefmap process` end to end on a short seeded simulated dive: the real binary, its output
+//! files, and an ATE bound against the simulator's ground truth.
+
+mod common;
+use common::reefmap;
+
+use serde_json::Value;
+
+#[test]
+fn simulated_trinocular_dive_is_tracked() {
+    let dir = tempfile::tempdir().unwrap();
+    let (dive, out) = (dir.path().join("dive"), dir.path().join("out"));
+    let o = reefmap(&[
+        "simulate",
+        "--out",
+        dive.to_str().unwrap(),
+        "--seconds",
+        "3",
+        "--fps",
+        "15",
+        "--seed",
+        "4",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = reefmap(&[
+        "process",
+        dive.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    eprintln!("{v}");
+    assert_eq!(v["frames"], 45);
+    assert_eq!(v["mode"], "trinocular");
+    assert_eq!(v["tracking_lost_frames"], 0);
+    for key in [
+        "duration_s",
+        "wall_s",
+        "fps",
+        "keyframes",
+        "stage_ms",
+        "ate_rmse_m",
+        "path_length_m",
+        "ate_percent_of_path",
+    ] {
+        assert!(v.get(key).is_some(), "summary without {key}");
+    }
+    let percent = v["ate_percent_of_path"].as_f64().unwrap();
+    assert!(percent < 3.0, "ATE {percent} % of path");
+    for file in [
+        "trajectory.tum",
+        "trajectory_cam0.tum",
+        "frames.csv",
+        "summary.json",
+    ] {
+        assert!(out.join(file).exists(), "no {file}");
+    }
+    let traj = reefmap::io::tum::read_tum(&out.join("trajectory.tum")).unwrap();
+    assert_eq!(traj.len(), 45);
+}
+
+#[test]
+fn a_missing_recording_is_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nope");
+    let o = reefmap(&[
+        "process",
+        missing.to_str().unwrap(),
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains("nope"), "{err}");
+}
