@@ -211,6 +211,38 @@ pub fn track_point(
     inside.then_some((end, residual))
 }
 
+/// The `(2r+1)²` window of `img` centred at `(cx, cy)`, bilinear with the weights every sample
+/// of the window shares; false when any sample falls outside the image.
+fn window(img: &ImageF32, cx: f32, cy: f32, r: isize, out: &mut [f32]) -> bool {
+    if !(cx.is_finite() && cy.is_finite()) {
+        return false;
+    }
+    let (fx0, fy0) = ((cx - r as f32).floor(), (cy - r as f32).floor());
+    let (x0, y0) = (fx0 as isize, fy0 as isize);
+    let side = 2 * r + 1;
+    if x0 < 0 || y0 < 0 || x0 + side >= img.width as isize || y0 + side >= img.height as isize {
+        return false;
+    }
+    let (ax, ay) = (cx - r as f32 - fx0, cy - r as f32 - fy0);
+    let (w00, w10, w01, w11) = (
+        (1.0 - ax) * (1.0 - ay),
+        ax * (1.0 - ay),
+        (1.0 - ax) * ay,
+        ax * ay,
+    );
+    let w = img.width;
+    let (x0, y0, side) = (x0 as usize, y0 as usize, side as usize);
+    for j in 0..side {
+        let top = &img.data[(y0 + j) * w + x0..(y0 + j) * w + x0 + side + 1];
+        let bot = &img.data[(y0 + j + 1) * w + x0..(y0 + j + 1) * w + x0 + side + 1];
+        let dst = &mut out[j * side..(j + 1) * side];
+        for i in 0..side {
+            dst[i] = w00 * top[i] + w10 * top[i + 1] + w01 * bot[i] + w11 * bot[i + 1];
+        }
+    }
+    true
+}
+
 /// Gauss-Newton refinement of the displacement at one level: the step `v` added to the guess
 /// `g` (both in this level's pixels) and the final mean absolute residual.
 #[allow(clippy::too_many_arguments)]
@@ -228,20 +260,21 @@ fn refine_level(
     let n = template.len();
     let scale = (1u32 << level) as f32;
     let pl = Vector2::new(p.x as f32 / scale, p.y as f32 / scale);
+    let mut gx = vec![0.0f32; n];
+    let mut gy = vec![0.0f32; n];
+    if !window(&a.img, pl.x, pl.y, r, template)
+        || !window(&a.gx, pl.x, pl.y, r, &mut gx)
+        || !window(&a.gy, pl.x, pl.y, r, &mut gy)
+    {
+        return None;
+    }
     let mut gm = Matrix2::<f32>::zeros();
-    let mut k = 0;
-    for dy in -r..=r {
-        for dx in -r..=r {
-            let (x, y) = (pl.x + dx as f32, pl.y + dy as f32);
-            let t = a.img.sample(x, y)?;
-            let (ix, iy) = (a.gx.sample(x, y)?, a.gy.sample(x, y)?);
-            template[k] = t;
-            grad[k] = (ix, iy);
-            gm[(0, 0)] += ix * ix;
-            gm[(0, 1)] += ix * iy;
-            gm[(1, 1)] += iy * iy;
-            k += 1;
-        }
+    for k in 0..n {
+        let (ix, iy) = (gx[k], gy[k]);
+        grad[k] = (ix, iy);
+        gm[(0, 0)] += ix * ix;
+        gm[(0, 1)] += ix * iy;
+        gm[(1, 1)] += iy * iy;
     }
     gm[(1, 0)] = gm[(0, 1)];
     let (gxx, gxy, gyy) = (gm[(0, 0)], gm[(0, 1)], gm[(1, 1)]);
@@ -252,20 +285,18 @@ fn refine_level(
     let inv = gm.try_inverse()?;
     let mut v = Vector2::<f32>::zeros();
     let mut residual = f32::INFINITY;
+    let mut moved = vec![0.0f32; n];
     for _ in 0..params.max_iterations {
+        if !window(&b.img, pl.x + g.x + v.x, pl.y + g.y + v.y, r, &mut moved) {
+            return None;
+        }
         let mut bvec = Vector2::<f32>::zeros();
-        let mut k = 0;
         let mut abs_sum = 0.0;
-        for dy in -r..=r {
-            for dx in -r..=r {
-                let (x, y) = (pl.x + g.x + v.x + dx as f32, pl.y + g.y + v.y + dy as f32);
-                let j = b.img.sample(x, y)?;
-                let e = template[k] - j;
-                abs_sum += e.abs();
-                bvec.x += e * grad[k].0;
-                bvec.y += e * grad[k].1;
-                k += 1;
-            }
+        for k in 0..n {
+            let e = template[k] - moved[k];
+            abs_sum += e.abs();
+            bvec.x += e * grad[k].0;
+            bvec.y += e * grad[k].1;
         }
         residual = abs_sum / n as f32;
         let step = inv * bvec;
