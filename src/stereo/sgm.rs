@@ -62,11 +62,16 @@
 //! | teddy (64) | 9.36 / 19.25 % | 9.40 / 17.46 % | 24.5 % |
 //! | cones (64) | 9.85 / 16.39 % | 10.80 / 16.80 % | 21.7 % |
 //!
-//! Compute time at 640x480 with 64 disparities (teddy resized; `timing_640x480_64_disparities` in
-//! `tests/sgm_middlebury.rs`, median of 5; machine load 3 on 2 cores): pyramid 67-96 ms wall,
-//! full 240-360 ms wall; CPU time per frame (both threads) about 97 ms and 236 ms. OpenCV SGBM:
-//! 47 ms. The full search is bound by memory traffic (three 39 MB volumes, 8 paths over them)
-//! and by page faults and TLB shoot-downs when those volumes are allocated and freed.
+//! Compute time at 640x480 with 64 disparities, pyramid (default parameters), 2 threads:
+//! criterion `disparity/quality/640x480x64` 49.6 ms before this module's last revision (OpenCV
+//! SGBM 45.5 ms on the same machine). After it, `reefmap stereo --mode quality --repeat 21`
+//! (median), run alternately with the previous build: 43.5 against 49.9 ms at load 2.3,
+//! 60-88 against 68-132 ms while another job compiled (load 3-5); no idle-machine criterion
+//! figure yet. By instruction count (callgrind, one frame of `reefmap stereo`, PNG decoding
+//! included) the revision takes 0.95 G instead of 1.18 G; what remains is mostly the
+//! aggregation passes (41 %), the selection (16 %) and the windowed sub-pixel costs (14 %).
+//! The full search: 240-360 ms wall measured earlier under load (CPU time about 236 ms per
+//! frame), bound by memory traffic (three 39 MB volumes, 8 paths over them).
 //!
 //! # Conventions
 //!
@@ -80,11 +85,16 @@
 //! Gray 8-bit images only; horizontal pairs only (transpose for a vertical pair); the census
 //! window is at most 64 bits; `num_disparities <= 1024`; memory is three `u16` volumes of
 //! `width * height * (band width)` values at the peak (cost and two partial sums: 118 MB at
-//! 640x480x64). The fill makes every pixel valid where anything on its row or column is valid,
-//! which helps a benchmark that counts holes as errors, but a filled disparity is a guess: turn
-//! it off where holes matter more than coverage (e.g. triangulation for the map). On x86-64 the
-//! cost and aggregation kernels run with AVX2 and POPCNT where the CPU has them (detected at run
-//! time), else in portable code with the same results.
+//! 640x480x64). The three volumes of the last run are kept per calling thread and reused by
+//! the next run (no page faults or zeroing per frame): a thread that ran the matcher holds
+//! that memory until it exits. The fill makes every pixel valid where anything on its row or
+//! column is valid, which helps a benchmark that counts holes as errors, but a filled disparity
+//! is a guess: turn it off where holes matter more than coverage (e.g. triangulation for the
+//! map). On x86-64 the census, cost, aggregation and selection kernels run with AVX2 (and
+//! POPCNT for the cost) where the CPU has them (detected at run time), else in portable code
+//! with the same results.
+
+use std::cell::RefCell;
 
 use image::GrayImage;
 use rayon::prelude::*;
@@ -671,11 +681,16 @@ fn run(
         (p.ad_weight as u32 * (t as u32).min(p.ad_truncation as u32) / 16) as u16
     });
     let max_cost = 4 * bits + ad_lut[255];
-    let cost = cost_volume(&census_l, &census_r, left, right, bands, &ad_lut, max_cost);
+    let total = bands.total();
+    let mut cost = take_volume(total);
+    cost_volume(
+        &census_l, &census_r, left, right, bands, &ad_lut, max_cost, &mut cost,
+    );
     drop((census_l, census_r));
-    let (s_fwd, s_bwd) = aggregate(&cost, bands, left, p);
+    let (mut s_fwd, mut s_bwd) = (take_volume(total), take_volume(total));
+    aggregate(&cost, bands, left, p, &mut s_fwd, &mut s_bwd);
     let mut disp = select(&s_fwd, &s_bwd, &cost, bands, p);
-    drop((s_fwd, s_bwd, cost));
+    keep_volumes([cost, s_fwd, s_bwd]);
     if p.speckle_window > 0 {
         filter_speckles(&mut disp, w, h, p.speckle_window as usize, p.speckle_range);
     }
@@ -687,6 +702,37 @@ fn run(
         height: h,
         data: disp,
     }
+}
+
+thread_local! {
+    /// The volumes of the last matcher run on this thread, reused by the next one (no page
+    /// faults or zeroing per frame); see the module docs on memory.
+    static VOLUMES: RefCell<Vec<Vec<u16>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// A volume of `len` values with unspecified contents (every user writes each value before it
+/// reads it), from [`VOLUMES`] where one is kept.
+fn take_volume(len: usize) -> Vec<u16> {
+    let kept = VOLUMES
+        .with(|v| v.try_borrow_mut().ok().and_then(|mut v| v.pop()))
+        .unwrap_or_default();
+    if kept.capacity() < len {
+        // Growing would copy the old contents: allocate afresh instead.
+        return vec![0u16; len];
+    }
+    let mut kept = kept;
+    kept.resize(len, 0);
+    kept
+}
+
+/// Keeps the volumes of this run for the next run on this thread.
+fn keep_volumes(vols: [Vec<u16>; 3]) {
+    VOLUMES.with(|v| {
+        if let Ok(mut v) = v.try_borrow_mut() {
+            v.clear();
+            v.extend(vols);
+        }
+    });
 }
 
 /// Census transform with replicated borders; bit set where the neighbour is darker.
@@ -704,50 +750,94 @@ fn census(img: &[u8], w: usize, h: usize, hw: usize, hh: usize) -> Vec<u64> {
         }
     }
     let mut out = vec![0u64; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, bits)| {
-        census_row_dispatch(&pad, pw, y, hw, hh, bits);
-    });
+    out.par_chunks_mut(w).enumerate().for_each_init(
+        || vec![0u8; w],
+        |plane, (y, bits)| census_row_dispatch(&pad, pw, y, hw, hh, bits, plane),
+    );
     out
 }
 
-fn census_row_dispatch(pad: &[u8], pw: usize, y: usize, hw: usize, hh: usize, bits: &mut [u64]) {
+fn census_row_dispatch(
+    pad: &[u8],
+    pw: usize,
+    y: usize,
+    hw: usize,
+    hh: usize,
+    bits: &mut [u64],
+    plane: &mut [u8],
+) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: `census_row_avx2` needs only AVX2, detected just above.
-            unsafe { census_row_avx2(pad, pw, y, hw, hh, bits) };
+            unsafe { census_row_avx2(pad, pw, y, hw, hh, bits, plane) };
             return;
         }
     }
-    census_row(pad, pw, y, hw, hh, bits);
+    census_row(pad, pw, y, hw, hh, bits, plane);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn census_row_avx2(pad: &[u8], pw: usize, y: usize, hw: usize, hh: usize, bits: &mut [u64]) {
-    census_row(pad, pw, y, hw, hh, bits);
+fn census_row_avx2(
+    pad: &[u8],
+    pw: usize,
+    y: usize,
+    hw: usize,
+    hh: usize,
+    bits: &mut [u64],
+    plane: &mut [u8],
+) {
+    census_row(pad, pw, y, hw, hh, bits, plane);
 }
 
-/// One row of the census transform from the padded image; one comparison per window offset
-/// over the whole row (vectorizes over x).
+/// One row of the census transform from the padded image: the window offsets in row-major
+/// order (centre skipped), the first offset's bit highest. Groups of 8 comparisons are
+/// collected in a byte per pixel (`plane`, vectorizes over x in byte lanes), then shifted into
+/// the `u64`.
 #[inline(always)]
-fn census_row(pad: &[u8], pw: usize, y: usize, hw: usize, hh: usize, bits: &mut [u64]) {
+fn census_row(
+    pad: &[u8],
+    pw: usize,
+    y: usize,
+    hw: usize,
+    hh: usize,
+    bits: &mut [u64],
+    plane: &mut [u8],
+) {
     let w = bits.len();
+    let plane = &mut plane[..w];
     let centre = &pad[(y + hh) * pw + hw..][..w];
-    for dy in 0..=2 * hh {
-        for dx in 0..=2 * hw {
-            if dy == hh && dx == hw {
-                continue;
+    bits.fill(0);
+    let (ww, wh) = (2 * hw + 1, 2 * hh + 1);
+    let offsets = (0..ww * wh).filter(|&i| i != hh * ww + hw);
+    let mut in_plane = 0u32;
+    plane.fill(0);
+    for i in offsets {
+        let (dy, dx) = (i / ww, i % ww);
+        let nb = &pad[(y + dy) * pw + dx..][..w];
+        for ((b, &v), &c) in plane.iter_mut().zip(nb).zip(centre) {
+            *b = (*b << 1) | u8::from(v < c);
+        }
+        in_plane += 1;
+        if in_plane == 8 {
+            for (b, &q) in bits.iter_mut().zip(plane.iter()) {
+                *b = (*b << 8) | u64::from(q);
             }
-            let nb = &pad[(y + dy) * pw + dx..][..w];
-            for ((b, &v), &c) in bits.iter_mut().zip(nb).zip(centre) {
-                *b = (*b << 1) | u64::from(v < c);
-            }
+            plane.fill(0);
+            in_plane = 0;
+        }
+    }
+    if in_plane > 0 {
+        for (b, &q) in bits.iter_mut().zip(plane.iter()) {
+            *b = (*b << in_plane) | u64::from(q);
         }
     }
 }
 
-/// Cost volume `C(p, d)` in the per-pixel bands, rows in parallel.
+/// Cost volume `C(p, d)` in the per-pixel bands, rows in parallel; writes every value of
+/// `cost` (length `bands.total()`).
+#[allow(clippy::too_many_arguments)]
 fn cost_volume(
     census_l: &[u64],
     census_r: &[u64],
@@ -756,11 +846,11 @@ fn cost_volume(
     bands: &Bands,
     ad_lut: &[u16; 256],
     max_cost: u16,
-) -> Vec<u16> {
-    let mut cost = vec![0u16; bands.total()];
+    cost: &mut [u16],
+) {
     let w = bands.w;
     bands
-        .split_rows(&mut cost)
+        .split_rows(cost)
         .into_par_iter()
         .enumerate()
         .for_each(|(y, row)| {
@@ -777,7 +867,6 @@ fn cost_volume(
             };
             cost_row_dispatch(&args, row);
         });
-    cost
 }
 
 struct CostRow<'a> {
@@ -859,7 +948,16 @@ struct Penalties {
 
 /// Sum of the path costs over all paths, `S(p, d)`.
 /// The sums of the four downward and of the four upward path costs (`S` is their sum).
-fn aggregate(cost: &[u16], bands: &Bands, img: &[u8], p: &SgmParams) -> (Vec<u16>, Vec<u16>) {
+/// Writes every value of both volumes (length `bands.total()`; the first path of each pass
+/// assigns, the others add).
+fn aggregate(
+    cost: &[u16],
+    bands: &Bands,
+    img: &[u8],
+    p: &SgmParams,
+    s_fwd: &mut [u16],
+    s_bwd: &mut [u16],
+) {
     let pen = Penalties {
         p1: p.p1,
         p2: std::array::from_fn(|t| {
@@ -872,19 +970,10 @@ fn aggregate(cost: &[u16], bands: &Bands, img: &[u8], p: &SgmParams) -> (Vec<u16
         }),
         diagonals: p.paths == SgmPaths::Eight,
     };
-    let (s_fwd, s_bwd) = rayon::join(
-        || {
-            let mut s = vec![0u16; bands.total()];
-            pass_dispatch(cost, bands, img, &pen, true, &mut s);
-            s
-        },
-        || {
-            let mut s = vec![0u16; bands.total()];
-            pass_dispatch(cost, bands, img, &pen, false, &mut s);
-            s
-        },
+    rayon::join(
+        || pass_dispatch(cost, bands, img, &pen, true, s_fwd),
+        || pass_dispatch(cost, bands, img, &pen, false, s_bwd),
     );
-    (s_fwd, s_bwd)
 }
 
 fn pass_dispatch(
@@ -919,11 +1008,13 @@ fn pass_avx2(
     pass(cost, bands, img, pen, forward, s);
 }
 
-/// One SGM step for one pixel and path: `out = L_r(p, .)`, `s += out`; returns `min_d out`.
+/// One SGM step for one pixel and path: `out = L_r(p, .)`, `s += out` (`s = out` for the
+/// first path of a pass, `ADD = false`: the volume is never read before it is written);
+/// returns `min_d out`.
 /// `prev` is the neighbour's `L` re-indexed into this pixel's band and padded by one entry on
 /// each side (`prev[k + 1]` is disparity `lo + k`).
 #[inline(always)]
-fn step(
+fn step<const ADD: bool>(
     c: &[u16],
     prev: &[u16],
     min_q: u16,
@@ -941,7 +1032,7 @@ fn step(
         let v = pc[k].min(pm[k].min(pp[k]) + p1).min(base);
         let l = c[k] + v - min_q;
         out[k] = l;
-        s[k] += l;
+        s[k] = if ADD { s[k] + l } else { l };
         m = m.min(l);
     }
     m
@@ -949,13 +1040,13 @@ fn step(
 
 /// First pixel of a path: `L = C`.
 #[inline(always)]
-fn start(c: &[u16], out: &mut [u16], s: &mut [u16]) -> u16 {
+fn start<const ADD: bool>(c: &[u16], out: &mut [u16], s: &mut [u16]) -> u16 {
     let n = c.len();
     let (out, s) = (&mut out[..n], &mut s[..n]);
     let mut m = u16::MAX;
     for k in 0..n {
         out[k] = c[k];
-        s[k] += c[k];
+        s[k] = if ADD { s[k] + c[k] } else { c[k] };
         m = m.min(c[k]);
     }
     m
@@ -1014,16 +1105,16 @@ fn pass(cost: &[u16], bands: &Bands, img: &[u8], pen: &Penalties, forward: bool,
             {
                 let out = &mut h_cur[1..wp + 1];
                 if ix == 0 {
-                    h_min = start(c, out, sp);
+                    h_min = start::<false>(c, out, sp);
                 } else {
                     let q = if forward { pi - 1 } else { pi + 1 };
                     let p2 = pen.p2[ip.abs_diff(img[q]) as usize];
                     let (wq, lo_q) = (bands.width[q], bands.lo[q]);
                     h_min = if wq == wp && lo_q == lo {
-                        step(c, &h_prev[..wp + 2], h_min, pen.p1, p2, out, sp)
+                        step::<false>(c, &h_prev[..wp + 2], h_min, pen.p1, p2, out, sp)
                     } else {
                         reindex(&h_prev[1..wq + 1], lo_q, lo, wp, &mut tmp);
-                        step(c, &tmp, h_min, pen.p1, p2, out, sp)
+                        step::<false>(c, &tmp, h_min, pen.p1, p2, out, sp)
                     };
                 }
                 h_cur[0] = OUTSIDE;
@@ -1037,7 +1128,7 @@ fn pass(cost: &[u16], bands: &Bands, img: &[u8], pen: &Penalties, forward: bool,
                 let cur = &mut cur_rows[j];
                 let out = &mut cur[po + 1..po + 1 + wp];
                 let m = if !have_prev || xq < 0 || xq >= w as isize {
-                    start(c, out, sp)
+                    start::<true>(c, out, sp)
                 } else {
                     let xq = xq as usize;
                     let q = yq * w + xq;
@@ -1046,7 +1137,7 @@ fn pass(cost: &[u16], bands: &Bands, img: &[u8], pen: &Penalties, forward: bool,
                     let pq = bands.offset[q] - rs_q + 2 * xq;
                     let min_q = prev_mins[j][xq];
                     if wq == wp && lo_q == lo {
-                        step(
+                        step::<true>(
                             c,
                             &prev_rows[j][pq..pq + wp + 2],
                             min_q,
@@ -1057,7 +1148,7 @@ fn pass(cost: &[u16], bands: &Bands, img: &[u8], pen: &Penalties, forward: bool,
                         )
                     } else {
                         reindex(&prev_rows[j][pq + 1..pq + 1 + wq], lo_q, lo, wp, &mut tmp);
-                        step(c, &tmp, min_q, pen.p1, p2, out, sp)
+                        step::<true>(c, &tmp, min_q, pen.p1, p2, out, sp)
                     }
                 };
                 cur[po] = OUTSIDE;
@@ -1080,8 +1171,7 @@ fn select(s_fwd: &[u16], s_bwd: &[u16], cost: &[u16], bands: &Bands, p: &SgmPara
         || RowScratch {
             sum: vec![0; maxw],
             best_l: vec![i32::MIN; w],
-            best_r_cost: vec![u16::MAX; w],
-            best_r: vec![i32::MIN; w],
+            best_r: vec![u32::MAX; w],
         },
         |scratch, (y, row)| select_row_dispatch(s_fwd, s_bwd, cost, bands, p, y, row, scratch),
     );
@@ -1091,8 +1181,9 @@ fn select(s_fwd: &[u16], s_bwd: &[u16], cost: &[u16], bands: &Bands, p: &SgmPara
 struct RowScratch {
     sum: Vec<u16>,
     best_l: Vec<i32>,
-    best_r_cost: Vec<u16>,
-    best_r: Vec<i32>,
+    /// Second image, mirrored (`[w - 1 - x_r]`): `S << 16 | (d - min_disparity)` of the best
+    /// match so far, `u32::MAX` for none.
+    best_r: Vec<u32>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -1151,49 +1242,48 @@ fn select_row(
     let RowScratch {
         sum,
         best_l,
-        best_r_cost,
         best_r,
     } = scratch;
     best_l.fill(i32::MIN);
-    best_r_cost.fill(u16::MAX);
-    best_r.fill(i32::MIN);
-    // Integer winners of the reference image and of the second image (diagonal search).
+    best_r.fill(u32::MAX);
+    // Integer winners of the reference image and of the second image (diagonal search). The
+    // second image's winners are stored mirrored (`best_r[w - 1 - x_r]`) so that the diagonal
+    // search walks both slices forwards.
     for x in 0..w {
         let pi = y * w + x;
         let off = bands.offset[pi];
         let wp = bands.width[pi];
         let lo = bands.lo[pi];
         let sp = &mut sum[..wp];
-        for ((o, &a), &b) in sp
+        // Sum and first minimum in one pass: the key `S << 16 | k` orders by cost, then by `k`.
+        let mut key = u32::MAX;
+        for (k, ((o, &a), &b)) in sp
             .iter_mut()
             .zip(&s_fwd[off..off + wp])
             .zip(&s_bwd[off..off + wp])
+            .enumerate()
         {
-            *o = a + b;
+            let v = a.wrapping_add(b);
+            *o = v;
+            key = key.min(((v as u32) << 16) | k as u32);
         }
         let sp = &sum[..wp];
-        let mb = sp.iter().copied().min().unwrap_or(u16::MAX);
-        let kb = sp.iter().position(|&v| v == mb).unwrap_or(0);
+        let mb = (key >> 16) as u16;
+        let kb = (key & 0xFFFF) as usize;
         // Second image: x_r = x - d sees cost sp[k] at d = lo + k; valid k keep 0 <= x_r < w.
         let k0 = (x as i64 - lo as i64 - (w as i64 - 1)).clamp(0, wp as i64) as usize;
         let k1 = (x as i64 - lo as i64 + 1).clamp(0, wp as i64) as usize;
         if p.lr_check && k1 > k0 {
             let xr_hi = (x as i64 - lo as i64 - k0 as i64) as usize;
-            let xr_lo = xr_hi + 1 - (k1 - k0);
             let n = k1 - k0;
-            let (spk, bc, bd) = (
-                &sp[k0..k1],
-                &mut best_r_cost[xr_lo..=xr_hi],
-                &mut best_r[xr_lo..=xr_hi],
-            );
-            let d_first = lo + k0 as i32;
+            // k = k0 + i  <->  x_r = xr_hi - i  <->  mirrored index w - 1 - xr_hi + i.
+            let m0 = w - 1 - xr_hi;
+            let (spk, br) = (&sp[k0..k1], &mut best_r[m0..m0 + n]);
+            // For one x_r, later pixels x have larger d: the key minimum keeps the first
+            // (smallest d) of equal costs.
+            let d_first = (lo - p.min_disparity) as u32 + k0 as u32;
             for i in 0..n {
-                // k = k0 + i  <->  x_r = xr_hi - i.
-                let j = n - 1 - i;
-                let v = spk[i];
-                let better = v < bc[j];
-                bc[j] = if better { v } else { bc[j] };
-                bd[j] = if better { d_first + i as i32 } else { bd[j] };
+                br[i] = br[i].min(((spk[i] as u32) << 16) | (d_first + i as u32));
             }
         }
         if ratio > 0 {
@@ -1215,10 +1305,11 @@ fn select_row(
         }
         if p.lr_check {
             let xr = x as i64 - d0 as i64;
-            let ok = xr >= 0
-                && (xr as usize) < w
-                && best_r[xr as usize] != i32::MIN
-                && ((best_r[xr as usize] - d0).abs() as f32) <= p.lr_max_diff;
+            let ok = xr >= 0 && (xr as usize) < w && {
+                let key = best_r[w - 1 - xr as usize];
+                let dr = (key & 0xFFFF) as i32 + p.min_disparity;
+                key != u32::MAX && ((dr - d0).abs() as f32) <= p.lr_max_diff
+            };
             if !ok {
                 continue;
             }
@@ -1289,15 +1380,21 @@ fn windowed_cost(
             n += (x1 - x0) as u32;
             continue;
         }
-        for xx in x0..x1 {
-            let q = row + xx;
-            let k = (d0 - bands.lo[q]) as i64;
-            if k >= 1 && ((k + 1) as usize) < bands.width[q] {
-                let cq = &cost[bands.offset[q] + k as usize - 1..];
-                a += cq[0] as u32;
-                b += cq[1] as u32;
-                c += cq[2] as u32;
-                n += 1;
+        let (lo_r, wd_r, of_r) = (
+            &bands.lo[row + x0..row + x1],
+            &bands.width[row + x0..row + x1],
+            &bands.offset[row + x0..row + x1],
+        );
+        for ((&lq, &wq), &oq) in lo_r.iter().zip(wd_r).zip(of_r) {
+            let k = d0 as i64 - lq as i64;
+            if k >= 1 && ((k + 1) as usize) < wq {
+                let i = oq + k as usize - 1;
+                if let Some(cq) = cost.get(i..i + 3) {
+                    a += cq[0] as u32;
+                    b += cq[1] as u32;
+                    c += cq[2] as u32;
+                    n += 1;
+                }
             }
         }
     }
