@@ -1,13 +1,16 @@
 //! Orchestration of the stereo / trinocular path, frame by frame (no compute of its own):
 //! rectify every camera, disparity of the rectified reference image (multi-baseline for the
-//! trinocular rig), KLT tracks in the reference camera from the previous frame, 3D-3D
-//! correspondences from the disparities at both frames with the error model, RANSAC over
-//! Horn's closed form, Levenberg-Marquardt on the inliers, and the pose chained on.
+//! trinocular rig), KLT tracks in the reference camera from the current keyframe (seeded with
+//! each track's last position), 3D-3D correspondences from the disparities at the keyframe and
+//! the frame with the error model, RANSAC over Horn's closed form, Levenberg-Marquardt on the
+//! inliers, and the pose as the keyframe's pose times the motion from it. Measuring against a
+//! keyframe rather than the previous frame keeps the per-frame errors from adding up while the
+//! keyframe lasts. A new keyframe (with fresh features) is taken when the inliers fall below
+//! `keyframe_inlier_ratio` of the keyframe's features or below `min_tracks / 2`.
 //!
 //! Frames where the motion cannot be estimated (too few tracks, no consensus) keep the
-//! previous frame's motion (constant velocity) and are counted as tracking-lost; features are
-//! re-detected when the tracks thin out. This is frame-to-frame odometry: keyframes, the IMU
-//! and the map come in later stages.
+//! previous frame's motion (constant velocity), are counted as tracking-lost, and start a new
+//! keyframe. The IMU and the map come in later stages.
 
 use std::time::Instant;
 
@@ -39,8 +42,10 @@ pub struct VoParams {
     pub ransac: RansacParams,
     pub lm: LmParams,
     pub error_model: ErrorModel,
-    /// Re-detect features when fewer tracks than this survive.
+    /// A keyframe is replaced when fewer inliers than half this remain.
     pub min_tracks: usize,
+    /// ... or fewer than this fraction of its features.
+    pub keyframe_inlier_ratio: f64,
     pub seed: u64,
 }
 
@@ -54,6 +59,7 @@ impl Default for VoParams {
             lm: LmParams::default(),
             error_model: ErrorModel::default(),
             min_tracks: 300,
+            keyframe_inlier_ratio: 0.3,
             seed: 1,
         }
     }
@@ -87,6 +93,16 @@ pub enum PipelineError {
     Setup(String),
 }
 
+/// The frame that tracks and motions are measured from.
+struct Keyframe {
+    pyramid: Pyramid,
+    disparity: DisparityMap,
+    world_from_rect: Isometry3<f64>,
+    /// Features in the keyframe, and where each was last seen.
+    points: Vec<(u64, Vector2<f64>)>,
+    last_seen: Vec<Vector2<f64>>,
+}
+
 /// The running odometry.
 pub struct StereoOdometry {
     params: VoParams,
@@ -96,10 +112,12 @@ pub struct StereoOdometry {
     partners: Vec<(usize, Along, f32)>,
     body_from_rect: Isometry3<f64>,
     world_from_rect: Isometry3<f64>,
+    /// The previous frame's motion `cur_from_prev` (constant velocity).
     last_motion: Isometry3<f64>,
-    previous: Option<(Pyramid, DisparityMap)>,
-    points: Vec<(u64, Vector2<f64>)>,
+    keyframe: Option<Keyframe>,
     next_id: u64,
+    /// Keyframes taken so far.
+    pub keyframes: usize,
     rng: ChaCha8Rng,
     pub stage_ms: StageMs,
     pub statuses: Vec<FrameStatus>,
@@ -172,9 +190,9 @@ impl StereoOdometry {
             body_from_rect,
             world_from_rect: world_from_body * body_from_rect,
             last_motion: Isometry3::identity(),
-            previous: None,
-            points: Vec::new(),
+            keyframe: None,
             next_id: 0,
+            keyframes: 0,
             rect,
             stage_ms: StageMs::default(),
             statuses: Vec::new(),
@@ -219,16 +237,29 @@ impl StereoOdometry {
             inliers: 0,
             lost: false,
         };
-        let mut motion = None;
         let mut t3 = Instant::now();
-        if let Some((prev_pyr, prev_disp)) = &self.previous {
-            let tracks = track(prev_pyr, &pyramid, &self.points, None, &self.params.klt);
+        let mut new_keyframe = self.keyframe.is_none();
+        let mut seen = None;
+        if let Some(kf) = &self.keyframe {
+            let guesses: Vec<Vector2<f64>> = kf
+                .points
+                .iter()
+                .zip(&kf.last_seen)
+                .map(|(p, s)| s - p.1)
+                .collect();
+            let tracks = track(
+                &kf.pyramid,
+                &pyramid,
+                &kf.points,
+                Some(&guesses),
+                &self.params.klt,
+            );
             t3 = Instant::now();
             status.tracks = tracks.len();
             let pairs: Vec<PointPair> = tracks
                 .iter()
                 .filter_map(|t| {
-                    let da = disparity_at(prev_disp, &t.from)?;
+                    let da = disparity_at(&kf.disparity, &t.from)?;
                     let db = disparity_at(&disparity, &t.to)?;
                     let a = self.geometry.stereo_point(
                         t.from.x,
@@ -253,45 +284,65 @@ impl StereoOdometry {
                 })
                 .collect();
             status.correspondences = pairs.len();
-            if let Ok(fit) = ransac_rigid(&pairs, &self.params.ransac, &mut self.rng) {
-                let inliers: Vec<PointPair> = pairs
-                    .iter()
-                    .zip(&fit.inliers)
-                    .filter(|(_, f)| **f)
-                    .map(|(p, _)| *p)
-                    .collect();
-                let report = refine(&fit.b_from_a, &inliers, &self.params.lm);
-                status.inliers = inliers.len();
-                motion = Some(report.b_from_a);
+            let previous = self.world_from_rect;
+            match ransac_rigid(&pairs, &self.params.ransac, &mut self.rng) {
+                Ok(fit) => {
+                    let inliers: Vec<PointPair> = pairs
+                        .iter()
+                        .zip(&fit.inliers)
+                        .filter(|(_, f)| **f)
+                        .map(|(p, _)| *p)
+                        .collect();
+                    let report = refine(&fit.b_from_a, &inliers, &self.params.lm);
+                    status.inliers = inliers.len();
+                    self.world_from_rect = kf.world_from_rect * report.b_from_a.inverse();
+                }
+                Err(_) => {
+                    status.lost = true;
+                    self.world_from_rect = previous * self.last_motion.inverse();
+                }
             }
-            self.points = tracks.iter().map(|t| (t.id, t.to)).collect();
+            self.last_motion = self.world_from_rect.inverse() * previous;
+            let enough = status.inliers as f64
+                >= self.params.keyframe_inlier_ratio * kf.points.len() as f64
+                && status.inliers * 2 >= self.params.min_tracks;
+            new_keyframe = status.lost || !enough;
+            // Where each keyframe feature was seen now (the next frame's guess).
+            let mut last = kf.last_seen.clone();
+            for t in &tracks {
+                if let Some(k) = kf.points.iter().position(|p| p.0 == t.id) {
+                    last[k] = t.to;
+                }
+            }
+            seen = Some(last);
         }
         let t4 = Instant::now();
-        if self.previous.is_some() {
-            let cur_from_prev = match motion {
-                Some(m) => m,
-                None => {
-                    status.lost = true;
-                    self.last_motion
-                }
-            };
-            self.last_motion = cur_from_prev;
-            self.world_from_rect *= cur_from_prev.inverse();
-        }
-        if self.points.len() < self.params.min_tracks {
-            let avoid: Vec<Vector2<f64>> = self.points.iter().map(|p| p.1).collect();
-            let new = good_features(pyramid.base(), &self.params.features, &avoid);
-            for f in new {
-                self.points.push((self.next_id, f.pixel));
-                self.next_id += 1;
-            }
+        if new_keyframe {
+            let features = good_features(pyramid.base(), &self.params.features, &[]);
+            let points: Vec<(u64, Vector2<f64>)> = features
+                .iter()
+                .map(|f| {
+                    self.next_id += 1;
+                    (self.next_id, f.pixel)
+                })
+                .collect();
+            let last_seen = points.iter().map(|p| p.1).collect();
+            self.keyframe = Some(Keyframe {
+                pyramid,
+                disparity,
+                world_from_rect: self.world_from_rect,
+                points,
+                last_seen,
+            });
+            self.keyframes += 1;
+        } else if let (Some(kf), Some(last)) = (self.keyframe.as_mut(), seen) {
+            kf.last_seen = last;
         }
         let t5 = Instant::now();
         self.stage_ms.rectify += (t1 - start).as_secs_f64() * 1e3;
         self.stage_ms.disparity += (t2 - t1).as_secs_f64() * 1e3;
         self.stage_ms.tracks += ((t3 - t2) + (t5 - t4)).as_secs_f64() * 1e3;
         self.stage_ms.motion += (t4 - t3).as_secs_f64() * 1e3;
-        self.previous = Some((pyramid, disparity));
         self.body_poses.push(StampedPose {
             t_ns,
             world_from_frame: self.world_from_rect * self.body_from_rect.inverse(),

@@ -168,7 +168,7 @@ impl Args {
             wall_s,
             fps: n as f64 / wall_s.max(1e-9),
             mode,
-            keyframes: n,
+            keyframes: vo.keyframes,
             tracking_lost_frames: vo.statuses.iter().filter(|s| s.lost).count(),
             stage_ms: vo.stage_ms,
             ate: truth
