@@ -11,6 +11,7 @@
 //! pixel centres are at integer coordinates (OpenCV's convention).
 
 pub mod cli;
+pub mod eval;
 pub mod geometry;
 pub mod io;
 pub mod rig;

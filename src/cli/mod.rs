@@ -4,6 +4,7 @@
 //! the problem), 1 on internal failure. A subcommand marks an error as bad input by wrapping it
 //! with [`bad_input`]; everything else is an internal failure.
 
+pub mod eval;
 pub mod inspect;
 pub mod simulate;
 pub mod stereo;
@@ -31,6 +32,8 @@ pub enum Command {
     Stereo(stereo::Args),
     /// Tell what a recording holds: streams, counts, rates, image sizes and encodings, gaps.
     Inspect(inspect::Args),
+    /// ATE and RPE of a trajectory against ground truth (TUM, EuRoC csv or KITTI), as evo.
+    Eval(eval::Args),
 }
 
 /// An error caused by the user's input: exit code 2, one line naming the file and the problem.
@@ -80,6 +83,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Simulate(args) => args.run(),
         Command::Inspect(args) => args.run(),
         Command::Stereo(args) => args.run(),
+        Command::Eval(args) => args.run(),
     }
 }
 
