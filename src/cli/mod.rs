@@ -4,6 +4,7 @@
 //! the problem), 1 on internal failure. A subcommand marks an error as bad input by wrapping it
 //! with [`bad_input`]; everything else is an internal failure.
 
+pub mod demo;
 pub mod eval;
 pub mod inspect;
 pub mod process;
@@ -29,6 +30,8 @@ pub enum Command {
     /// Write a synthetic reef dive with exact ground truth (EuRoC/ASL folder).
     #[command(allow_negative_numbers = true)]
     Simulate(simulate::Args),
+    /// Simulate the default trinocular dive, process it, compare with its ground truth.
+    Demo(demo::Args),
     /// The main job: a recording (EuRoC/ASL folder) into a camera trajectory.
     Process(process::Args),
     /// One disparity map of the first image of a pair (PFM or 16-bit PNG).
@@ -87,6 +90,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect(args) => args.run(),
         Command::Stereo(args) => args.run(),
         Command::Process(args) => args.run(),
+        Command::Demo(args) => args.run(),
         Command::Eval(args) => args.run(),
     }
 }

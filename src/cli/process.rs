@@ -32,6 +32,9 @@ pub struct Args {
     /// Processing mode (default: what the cameras allow).
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
+    /// Largest disparity searched (rectified pixels).
+    #[arg(long, default_value_t = 63)]
+    pub max_disp: u32,
     /// Ground truth (TUM) to score against, when the recording carries none.
     #[arg(long)]
     pub gt: Option<PathBuf>,
@@ -114,7 +117,12 @@ impl Args {
                     .map(|p| p.world_from_frame)
             })
             .unwrap_or_else(Isometry3::identity);
-        let mut vo = StereoOdometry::new(&calib, &cameras, start, VoParams::default())
+        if self.max_disp == 0 {
+            return Err(bad_argument("--max-disp must be at least 1"));
+        }
+        let mut params = VoParams::default();
+        params.disparity.num_disparities = self.max_disp + 1;
+        let mut vo = StereoOdometry::new(&calib, &cameras, start, params)
             .map_err(|e| bad_input(self.calib.as_ref().unwrap_or(&self.input), e))?;
         std::fs::create_dir_all(&self.out).map_err(|e| bad_input(&self.out, e))?;
         let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
