@@ -20,7 +20,8 @@ use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::geometry::horn::absolute_orientation;
+use crate::eval::formats::{PoseMatrix, Trajectory, TrajectoryFormat, TrajectoryPose};
+use crate::eval::{Alignment, EvalParams, evaluate};
 use crate::geometry::lm::{LmParams, PointPair, refine};
 use crate::geometry::ransac::{RansacParams, ransac_rigid};
 use crate::io::tum::StampedPose;
@@ -375,61 +376,62 @@ pub fn disparity_at(map: &DisparityMap, p: &Vector2<f64>) -> Option<f32> {
     Some(top + fy * (bot - top))
 }
 
-/// Absolute trajectory error after an SE(3) alignment of the estimated positions onto the
-/// ground truth (Horn), over poses matched by timestamp within `max_diff_ns`.
+/// Trajectory errors of a run against ground truth, as `reefmap eval` (and evo) compute them:
+/// timestamps associated within 10 ms, SE(3) Umeyama alignment, ATE and RPE over 1 frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct AteSummary {
     pub matched: usize,
     pub ate_rmse_m: f64,
     pub ate_mean_m: f64,
     pub ate_max_m: f64,
+    pub rpe_rmse_m: f64,
     pub path_length_m: f64,
     pub ate_percent_of_path: f64,
 }
 
-/// ATE of `estimate` against `truth`; `None` with fewer than 3 matches.
-pub fn ate_se3(
-    truth: &[StampedPose],
-    estimate: &[StampedPose],
-    max_diff_ns: i64,
-) -> Option<AteSummary> {
-    let mut gt = Vec::new();
-    let mut est = Vec::new();
-    for e in estimate {
-        let k = truth.partition_point(|g| g.t_ns < e.t_ns);
-        let best = [k.checked_sub(1), Some(k)]
-            .into_iter()
-            .flatten()
-            .filter(|&i| i < truth.len())
-            .min_by_key(|&i| (truth[i].t_ns - e.t_ns).abs())?;
-        if (truth[best].t_ns - e.t_ns).abs() <= max_diff_ns {
-            gt.push(truth[best].world_from_frame.translation.vector);
-            est.push(e.world_from_frame.translation.vector);
-        }
+fn as_trajectory(poses: &[StampedPose]) -> Trajectory {
+    Trajectory {
+        format: TrajectoryFormat::Tum,
+        poses: poses
+            .iter()
+            .map(|p| TrajectoryPose {
+                t_s: Some(p.t_ns as f64 * 1e-9),
+                world_from_frame: PoseMatrix {
+                    rotation: *p.world_from_frame.rotation.to_rotation_matrix().matrix(),
+                    translation_m: p.world_from_frame.translation.vector,
+                },
+            })
+            .collect(),
     }
-    if gt.len() < 3 {
-        return None;
-    }
-    let align = absolute_orientation(&est, &gt, None).ok()?;
-    let errors: Vec<f64> = est
-        .iter()
-        .zip(&gt)
-        .map(|(e, g)| (g - (align.rotation * e + align.translation.vector)).norm())
-        .collect();
-    let n = errors.len() as f64;
-    let rmse = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-    let path: f64 = gt
+}
+
+/// Errors of `estimate` against `truth`; `None` when they cannot be associated or aligned.
+pub fn ate_se3(truth: &[StampedPose], estimate: &[StampedPose]) -> Option<AteSummary> {
+    let (gt, est) = (as_trajectory(truth), as_trajectory(estimate));
+    let params = EvalParams {
+        align: Alignment::Se3,
+        max_diff_s: 0.01,
+        delta_frames: 1,
+    };
+    let e = evaluate(&gt, &est, &params).ok()?;
+    let path: f64 = e
+        .pairs
         .windows(2)
-        .map(|w| (w[1] - w[0]).norm())
+        .map(|w| {
+            (gt.poses[w[1].gt].world_from_frame.translation_m
+                - gt.poses[w[0].gt].world_from_frame.translation_m)
+                .norm()
+        })
         .fold(0.0, |a, b| a + b);
     Some(AteSummary {
-        matched: errors.len(),
-        ate_rmse_m: rmse,
-        ate_mean_m: errors.iter().sum::<f64>() / n,
-        ate_max_m: errors.iter().copied().fold(0.0, f64::max),
+        matched: e.pairs.len(),
+        ate_rmse_m: e.ate.rmse,
+        ate_mean_m: e.ate.mean,
+        ate_max_m: e.ate.max,
+        rpe_rmse_m: e.rpe.translation.rmse,
         path_length_m: path,
         ate_percent_of_path: if path > 0.0 {
-            100.0 * rmse / path
+            100.0 * e.ate.rmse / path
         } else {
             f64::NAN
         },

@@ -179,9 +179,7 @@ impl Args {
             keyframes: vo.keyframes,
             tracking_lost_frames: vo.statuses.iter().filter(|s| s.lost).count(),
             stage_ms: vo.stage_ms,
-            ate: truth
-                .as_ref()
-                .and_then(|t| ate_se3(t, &vo.body_poses, 10_000_000)),
+            ate: truth.as_ref().and_then(|t| ate_se3(t, &vo.body_poses)),
         };
         let text = serde_json::to_string_pretty(&summary)?;
         crate::io::atomic::write_bytes_atomic(&self.out.join("summary.json"), text.as_bytes())?;
