@@ -276,12 +276,10 @@ impl World {
 
 /// The sensor model of camera `index` of a rig.
 pub fn sensor_for(rig: &Rig, index: usize) -> Sensor {
-    Sensor {
-        color: rig.file.cameras.get(index).is_some_and(|c| c.color),
-        gain: [1.0, 0.96, 1.04, 0.98][index % 4],
-        full_well_e: 6000.0,
-        read_noise_e: 6.0,
-    }
+    Sensor::new(
+        rig.file.cameras.get(index).is_some_and(|c| c.color),
+        [1.0, 0.96, 1.04, 0.98][index % 4],
+    )
 }
 
 /// Simulate a dive with `rig` and write it under `out` (created if needed). Files are first

@@ -10,7 +10,7 @@ use rand::rngs::ChaCha8Rng;
 
 use super::WaterKind;
 use super::reef::{Reef, ReefParams};
-use super::render::{Lamp, Scene, Scratch, Sensor, render_view};
+use super::render::{Scene, Scratch, Sensor, render_view};
 use crate::rig::{Camera, Distortion};
 use crate::stereo::DisparityMap;
 
@@ -63,24 +63,13 @@ pub fn ideal_pair(
     let world_from_left =
         Isometry3::from_parts(Translation3::new(0.0, baseline_m / 2.0, altitude_m), down);
     let world_from_right = world_from_left * Translation3::from(Vector3::new(baseline_m, 0.0, 0.0));
-    let scene = Scene {
-        reef: &reef,
-        fish: &[],
-        fish_mesh: &[],
-        snow: &[],
-        water: WaterKind::Clear.water(),
-        lamp: Lamp {
-            world_from_lamp: world_from_left,
-            power: 1.9 * (altitude_m / 1.6).powi(2) as f32,
-        },
-        t_s: 0.0,
-    };
-    let sensor = Sensor {
-        color: false,
-        gain: 1.0,
-        full_well_e: 6000.0,
-        read_noise_e: 6.0,
-    };
+    let scene = Scene::reef_only(
+        &reef,
+        WaterKind::Clear.water(),
+        world_from_left,
+        1.9 * (altitude_m / 1.6).powi(2) as f32,
+    );
+    let sensor = Sensor::new(false, 1.0);
     let mut scratch = Scratch::new();
     let l = render_view(
         &scene,

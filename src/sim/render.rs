@@ -77,6 +77,18 @@ pub struct Sensor {
     pub read_noise_e: f32,
 }
 
+impl Sensor {
+    /// The simulator's sensor (6000 e⁻ full well, 6 e⁻ read noise) with a given exposure gain.
+    pub fn new(color: bool, gain: f32) -> Self {
+        Self {
+            color,
+            gain,
+            full_well_e: 6000.0,
+            read_noise_e: 6.0,
+        }
+    }
+}
+
 /// One rendered view: the 8-bit image and the true depth (camera z, metres; `+inf` where the
 /// ray meets open water) of every pixel.
 #[derive(Debug, Clone)]
@@ -94,6 +106,30 @@ pub struct Scene<'a> {
     pub water: Water,
     pub lamp: Lamp,
     pub t_s: f64,
+}
+
+impl<'a> Scene<'a> {
+    /// The reef alone (no fish, no marine snow) at time 0, lit by a lamp of `power` at
+    /// `world_from_lamp`.
+    pub fn reef_only(
+        reef: &'a Reef,
+        water: Water,
+        world_from_lamp: Isometry3<f64>,
+        power: f32,
+    ) -> Self {
+        Self {
+            reef,
+            fish: &[],
+            fish_mesh: &[],
+            snow: &[],
+            water,
+            lamp: Lamp {
+                world_from_lamp,
+                power,
+            },
+            t_s: 0.0,
+        }
+    }
 }
 
 const NEAR_M: f64 = 0.05;
@@ -652,24 +688,8 @@ mod tests {
             Translation3::new(0.1, -0.05, 1.5),
             UnitQuaternion::from_euler_angles(std::f64::consts::PI + 0.08, -0.05, 0.3),
         );
-        let scene = Scene {
-            reef: &reef,
-            fish: &[],
-            fish_mesh: &[],
-            snow: &[],
-            water: Water::clear(),
-            lamp: Lamp {
-                world_from_lamp: world_from_cam,
-                power: 1.9,
-            },
-            t_s: 0.0,
-        };
-        let sensor = Sensor {
-            color: false,
-            gain: 1.0,
-            full_well_e: 6000.0,
-            read_noise_e: 6.0,
-        };
+        let scene = Scene::reef_only(&reef, Water::clear(), world_from_cam, 1.9);
+        let sensor = Sensor::new(false, 1.0);
         let view = render_view(
             &scene,
             camera,
@@ -713,24 +733,8 @@ mod tests {
         // Looking up at the surface: nothing but water.
         let world_from_cam =
             Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.5), UnitQuaternion::identity());
-        let scene = Scene {
-            reef: &reef,
-            fish: &[],
-            fish_mesh: &[],
-            snow: &[],
-            water: Water::turbid(),
-            lamp: Lamp {
-                world_from_lamp: world_from_cam,
-                power: 1.9,
-            },
-            t_s: 0.0,
-        };
-        let sensor = Sensor {
-            color: true,
-            gain: 1.0,
-            full_well_e: 6000.0,
-            read_noise_e: 6.0,
-        };
+        let scene = Scene::reef_only(&reef, Water::turbid(), world_from_cam, 1.9);
+        let sensor = Sensor::new(true, 1.0);
         let view = render_view(
             &scene,
             camera,

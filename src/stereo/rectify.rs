@@ -922,9 +922,7 @@ mod tests {
     use super::*;
     use crate::rig::rigfile::Rig;
     use crate::sim::reef::{Reef, ReefParams};
-    use crate::sim::render::{
-        Lamp, Scene, Scratch, Sensor, View as RenderedView, Water, render_view,
-    };
+    use crate::sim::render::{Scene, Scratch, Sensor, View as RenderedView, Water, render_view};
     use image::DynamicImage;
     use nalgebra::Translation3;
     use rand::rngs::ChaCha8Rng;
@@ -1514,24 +1512,8 @@ mod tests {
             UnitQuaternion::from_euler_angles(std::f64::consts::PI + 0.08, -0.05, 0.3),
         );
         let world_from_body = world_from_cam0 * calib.cameras[cameras[0]].body_from_cam.inverse();
-        let scene = Scene {
-            reef: &reef,
-            fish: &[],
-            fish_mesh: &[],
-            snow: &[],
-            water: Water::clear(),
-            lamp: Lamp {
-                world_from_lamp: world_from_cam0,
-                power: 1.9,
-            },
-            t_s: 0.0,
-        };
-        let sensor = Sensor {
-            color,
-            gain: 1.0,
-            full_well_e: 6000.0,
-            read_noise_e: 6.0,
-        };
+        let scene = Scene::reef_only(&reef, Water::clear(), world_from_cam0, 1.9);
+        let sensor = Sensor::new(color, 1.0);
         let mut scratch = Scratch::new();
         let mut rendered = Rendered {
             views: Vec::new(),
