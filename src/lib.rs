@@ -13,6 +13,7 @@
 pub mod cli;
 pub mod eval;
 pub mod geometry;
+pub mod imu;
 pub mod io;
 pub mod pipeline;
 pub mod rig;
