@@ -30,10 +30,20 @@ fn gyro_integration_follows_the_ground_truth_over_39_s_of_v1_02() {
             gyro_rad_s: w[0].gyro_bias_rad_s.expect("bias columns"),
             ..ImuBias::default()
         };
-        let step = preintegrate(&imu.samples, w[0].t_ns, w[1].t_ns, 0, &bias, 1.7e-4, 20_000_000)
-            .expect("covered");
+        let step = preintegrate(
+            &imu.samples,
+            w[0].t_ns,
+            w[1].t_ns,
+            0,
+            &bias,
+            1.7e-4,
+            20_000_000,
+        )
+        .expect("covered");
         rotation *= step.imu0_from_imu1;
-        let err = rotation.angle_to(&w[1].world_from_body.rotation).to_degrees();
+        let err = rotation
+            .angle_to(&w[1].world_from_body.rotation)
+            .to_degrees();
         worst_deg = worst_deg.max(err);
         span_s = (w[1].t_ns - start.t_ns) as f64 * 1e-9;
     }

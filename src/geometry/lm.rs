@@ -9,12 +9,50 @@
 //! step if the cost drops (then `lambda /= 10`), else `lambda *= 10`. The covariance weights
 //! are recomputed at each accepted rotation. Non-convergence is an outcome, not an error: the report
 //! says how it ended.
+//!
+//! An optional rotation prior (the gyro's relative rotation `R_p` with the covariance `Σ_p` of a
+//! right perturbation, `R = R_p Exp(e)`) adds `r_pᵀ Σ_p⁻¹ r_p` with `r_p = Log(R_pᵀ R)`; under the
+//! left perturbation `R_pᵀ Exp(w) R = R_pᵀ R Exp(Rᵀ w)`, so `dr_p/dw = Jr⁻¹(r_p) Rᵀ` and
+//! `dr_p/dt = 0` (also checked against central differences).
 
 use nalgebra::{
     Isometry3, Matrix3, Matrix6, SMatrix, Translation3, UnitQuaternion, Vector3, Vector6,
 };
 
-use super::so3::hat;
+use super::so3::{hat, log, right_jacobian_inv};
+
+/// A prior on the rotation of `b_from_a`: `R = rotation Exp(e)`, `e ~ N(0, cov_rad2)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RotationPrior {
+    pub rotation: UnitQuaternion<f64>,
+    pub cov_rad2: Matrix3<f64>,
+}
+
+impl RotationPrior {
+    /// The residual `Log(R_pᵀ R)` at `pose`.
+    pub fn residual(&self, pose: &Isometry3<f64>) -> Vector3<f64> {
+        log(&(self.rotation.inverse() * pose.rotation))
+    }
+
+    /// `d residual / d (w, dt)` under the left perturbation.
+    pub fn jacobian(&self, pose: &Isometry3<f64>) -> SMatrix<f64, 3, 6> {
+        let r = self.residual(pose);
+        let rt = pose.rotation.inverse().to_rotation_matrix().into_inner();
+        let mut j = SMatrix::<f64, 3, 6>::zeros();
+        j.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(right_jacobian_inv(&r) * rt));
+        j
+    }
+
+    fn information(&self) -> Matrix3<f64> {
+        self.cov_rad2.try_inverse().unwrap_or_else(Matrix3::zeros)
+    }
+
+    fn cost(&self, pose: &Isometry3<f64>) -> f64 {
+        let r = self.residual(pose);
+        (r.transpose() * self.information() * r)[(0, 0)]
+    }
+}
 
 /// A 3D-3D correspondence with the covariances of both points.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -111,6 +149,19 @@ fn cost(pose: &Isometry3<f64>, pairs: &[PointPair], w: &[Matrix3<f64>]) -> f64 {
 
 /// Refine `initial` on `pairs`.
 pub fn refine(initial: &Isometry3<f64>, pairs: &[PointPair], params: &LmParams) -> LmReport {
+    refine_with_prior(initial, pairs, None, params)
+}
+
+/// Refine `initial` on `pairs` and, when given, a prior on the rotation.
+pub fn refine_with_prior(
+    initial: &Isometry3<f64>,
+    pairs: &[PointPair],
+    prior: Option<&RotationPrior>,
+    params: &LmParams,
+) -> LmReport {
+    let cost = |pose: &Isometry3<f64>, pairs: &[PointPair], w: &[Matrix3<f64>]| {
+        cost(pose, pairs, w) + prior.map_or(0.0, |p| p.cost(pose))
+    };
     let mut w = weights(initial, pairs);
     let mut pose = *initial;
     let c0 = cost(&pose, pairs, &w);
@@ -131,6 +182,11 @@ pub fn refine(initial: &Isometry3<f64>, pairs: &[PointPair], params: &LmParams) 
         for (p, wi) in pairs.iter().zip(&w) {
             let j = jacobian(&pose, p);
             let r = residual(&pose, p);
+            h += j.transpose() * wi * j;
+            g += j.transpose() * wi * r;
+        }
+        if let Some(p) = prior {
+            let (j, r, wi) = (p.jacobian(&pose), p.residual(&pose), p.information());
             h += j.transpose() * wi * j;
             g += j.transpose() * wi * r;
         }
@@ -315,5 +371,74 @@ mod tests {
         );
         let empty = refine(&start, &[], &LmParams::default());
         assert_eq!(empty.termination, Termination::Empty);
+    }
+
+    #[test]
+    fn prior_jacobian_matches_central_differences() {
+        let pose = Isometry3::new(Vector3::new(0.2, -0.1, 0.3), Vector3::new(0.4, -0.2, 0.9));
+        let prior = RotationPrior {
+            rotation: UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -0.3, 0.8)),
+            cov_rad2: Matrix3::identity(),
+        };
+        let j = prior.jacobian(&pose);
+        let h = 1e-6;
+        for k in 0..6 {
+            let mut d = Vector6::zeros();
+            d[k] = h;
+            let moved = |s: f64| {
+                let dd = d * s;
+                Isometry3::from_parts(
+                    Translation3::from(pose.translation.vector + Vector3::new(dd[3], dd[4], dd[5])),
+                    UnitQuaternion::from_scaled_axis(Vector3::new(dd[0], dd[1], dd[2]))
+                        * pose.rotation,
+                )
+            };
+            let fd = (prior.residual(&moved(1.0)) - prior.residual(&moved(-1.0))) / (2.0 * h);
+            assert!(
+                (fd - j.column(k)).norm() < 1e-8,
+                "column {k}: {fd} vs {}",
+                j.column(k)
+            );
+        }
+    }
+
+    #[test]
+    fn a_tight_prior_pulls_the_rotation_and_a_loose_one_does_not() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let truth = Isometry3::new(
+            Vector3::new(0.05, 0.02, -0.01),
+            Vector3::new(0.01, -0.02, 0.03),
+        );
+        let pairs: Vec<PointPair> = (0..50)
+            .map(|_| {
+                let p = Vector3::new(
+                    rng.random_range(-0.8..0.8),
+                    rng.random_range(-0.6..0.6),
+                    rng.random_range(1.1..1.8),
+                );
+                pair(p, &truth, Vector3::new(0.001, 0.001, 0.01), &mut rng)
+            })
+            .collect();
+        let free = refine(&truth, &pairs, &LmParams::default());
+        let target =
+            truth.rotation * UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.01));
+        let tight = RotationPrior {
+            rotation: target,
+            cov_rad2: Matrix3::identity() * 1e-12,
+        };
+        let loose = RotationPrior {
+            rotation: target,
+            cov_rad2: Matrix3::identity() * 1e2,
+        };
+        let with_tight = refine_with_prior(&truth, &pairs, Some(&tight), &LmParams::default());
+        let with_loose = refine_with_prior(&truth, &pairs, Some(&loose), &LmParams::default());
+        assert!(with_tight.b_from_a.rotation.angle_to(&target) < 1e-5);
+        assert!(
+            with_loose
+                .b_from_a
+                .rotation
+                .angle_to(&free.b_from_a.rotation)
+                < 1e-5
+        );
     }
 }

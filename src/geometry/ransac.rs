@@ -142,6 +142,18 @@ pub fn ransac_rigid(
             }
         }
     }
+    finish(best, pairs, params, needed, it)
+}
+
+/// The best model's refit on its inliers (twice), or the error when it has too few.
+fn finish(
+    best: Option<(Isometry3<f64>, usize, f64)>,
+    pairs: &[PointPair],
+    params: &RansacParams,
+    needed: usize,
+    iterations: usize,
+) -> Result<RansacFit, RansacError> {
+    let n = pairs.len();
     let Some((model, count, _)) = best else {
         return Err(RansacError::NoConsensus {
             inliers: 0,
@@ -173,8 +185,53 @@ pub fn ransac_rigid(
         b_from_a: pose,
         inliers: flags,
         inlier_count,
-        iterations: it,
+        iterations,
     })
+}
+
+/// RANSAC with the rotation known (from the gyro): each hypothesis is one pair,
+/// `t = b - R a`, so a handful of draws find the consensus even among many outliers. The
+/// winner is refit without the rotation constraint, as in [`ransac_rigid`], so a slightly wrong
+/// prior rotation is corrected by the inliers.
+///
+/// # Errors
+/// As [`ransac_rigid`].
+pub fn ransac_with_rotation(
+    pairs: &[PointPair],
+    rotation: &nalgebra::UnitQuaternion<f64>,
+    params: &RansacParams,
+    rng: &mut impl Rng,
+) -> Result<RansacFit, RansacError> {
+    let n = pairs.len();
+    let needed = params.min_inliers.max(3);
+    if n < needed {
+        return Err(RansacError::TooFew { pairs: n, needed });
+    }
+    let mut best: Option<(Isometry3<f64>, usize, f64)> = None;
+    let mut limit = params.max_iterations;
+    let mut it = 0;
+    while it < limit {
+        it += 1;
+        let p = &pairs[rng.random_range(0..n)];
+        let model = Isometry3::from_parts(
+            nalgebra::Translation3::from(p.p_in_b - rotation * p.p_in_a),
+            *rotation,
+        );
+        let (_, count, cost) = classify(&model, pairs, params.chi2_threshold);
+        if best
+            .as_ref()
+            .is_none_or(|(_, c, s)| count > *c || (count == *c && cost < *s))
+        {
+            best = Some((model, count, cost));
+            let w = count as f64 / n as f64;
+            let denom = (1.0 - w).ln();
+            if denom < 0.0 {
+                let needed_its = ((1.0 - params.confidence).ln() / denom).ceil();
+                limit = limit.min(needed_its.max(1.0) as usize);
+            }
+        }
+    }
+    finish(best, pairs, params, needed, it)
 }
 
 #[cfg(test)]
@@ -247,6 +304,25 @@ mod tests {
         )
         .unwrap();
         assert_eq!(fit, again);
+    }
+
+    #[test]
+    fn known_rotation_needs_few_draws_and_tolerates_a_slightly_wrong_prior() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let (truth, pairs, flags) = scene(0.7, &mut rng);
+        let off = truth.rotation
+            * nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 2e-4, 0.0));
+        let fit = ransac_with_rotation(
+            &pairs,
+            &off,
+            &RansacParams::default(),
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+        assert_eq!(fit.inliers, flags);
+        // The refit drops the prior's error.
+        assert!(fit.b_from_a.rotation.angle_to(&truth.rotation) < 1e-9);
+        assert!(fit.iterations < 30, "{} iterations", fit.iterations);
     }
 
     #[test]

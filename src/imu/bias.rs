@@ -82,8 +82,7 @@ impl GyroBiasEstimator {
     ) -> Information {
         let j = gyro.rotation_by_gyro_bias;
         let r = log(&(gyro.imu0_from_imu1.inverse() * vision_imu0_from_imu1));
-        let s = gyro.rotation_cov_rad2
-            + Matrix3::identity() * self.params.sigma_vision_rad.powi(2);
+        let s = gyro.rotation_cov_rad2 + Matrix3::identity() * self.params.sigma_vision_rad.powi(2);
         let w = s.try_inverse().unwrap_or_else(Matrix3::zeros);
         Information {
             h: j.transpose() * w * j,

@@ -6,10 +6,12 @@
 //! Frames: samples are in the IMU (or orientation sensor) frame `S`; the calibration's
 //! `body_from_imu` maps them into the body. Clocks: `t_imu = t_cam + time_offset_ns`.
 
+pub mod aid;
 pub mod bias;
 pub mod orientation;
 pub mod preintegration;
 
+pub use aid::{BodyRotation, InertialAid, InertialData};
 pub use bias::{BiasParams, GyroBiasEstimator};
 pub use orientation::relative_orientation;
 pub use preintegration::{ImuBias, Preintegrated, preintegrate};

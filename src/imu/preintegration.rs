@@ -133,7 +133,9 @@ pub fn preintegrate(
         });
     }
     // The last sample at or before tau0.
-    let mut k = samples.partition_point(|s| s.t_ns <= tau0).saturating_sub(1);
+    let mut k = samples
+        .partition_point(|s| s.t_ns <= tau0)
+        .saturating_sub(1);
     let sigma2 = gyro_noise_density_rad_s_sqrt_hz * gyro_noise_density_rad_s_sqrt_hz;
     let mut rot = UnitQuaternion::identity();
     let mut dv = Vector3::zeros();
@@ -228,8 +230,16 @@ mod tests {
     fn constant_rotation_and_acceleration() {
         // At rest with gravity only: dv = a dt, dp = a dt²/2.
         let samples = ramp(Vector3::x(), 0.0, 0.0, 1.0);
-        let p = preintegrate(&samples, 0, 500_000_000, 0, &ImuBias::default(), 1e-4, 10_000_000)
-            .expect("covered");
+        let p = preintegrate(
+            &samples,
+            0,
+            500_000_000,
+            0,
+            &ImuBias::default(),
+            1e-4,
+            10_000_000,
+        )
+        .expect("covered");
         assert!((p.delta_v_m_s - Vector3::new(0.0, 0.0, 9.81 * 0.5)).norm() < 1e-12);
         assert!((p.delta_p_m - Vector3::new(0.0, 0.0, 9.81 * 0.125)).norm() < 1e-12);
         // The rotation covariance grows with the interval: sigma² T on each axis.
@@ -282,7 +292,15 @@ mod tests {
     fn errors_name_the_problem() {
         let samples = ramp(Vector3::z(), 0.1, 0.0, 1.0);
         assert!(matches!(
-            preintegrate(&samples, 0, 2_000_000_000, 0, &ImuBias::default(), 1e-4, 1 << 40),
+            preintegrate(
+                &samples,
+                0,
+                2_000_000_000,
+                0,
+                &ImuBias::default(),
+                1e-4,
+                1 << 40
+            ),
             Err(ImuError::NotCovered { .. })
         ));
         assert!(matches!(
@@ -292,7 +310,15 @@ mod tests {
         let mut gappy = samples.clone();
         gappy.drain(50..80);
         assert!(matches!(
-            preintegrate(&gappy, 0, 900_000_000, 0, &ImuBias::default(), 1e-4, 20_000_000),
+            preintegrate(
+                &gappy,
+                0,
+                900_000_000,
+                0,
+                &ImuBias::default(),
+                1e-4,
+                20_000_000
+            ),
             Err(ImuError::Gap { .. })
         ));
     }
