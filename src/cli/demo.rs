@@ -36,6 +36,8 @@ impl Args {
             fps: None,
             seed: self.seed,
             water: crate::sim::WaterKind::Clear,
+            blackout: Vec::new(),
+            jolt: Vec::new(),
             quiet: true,
             json: false,
         }

@@ -1,5 +1,6 @@
-//! `reefmap simulate --rig RIG --out DIR [--seconds S] [--fps F] [--seed N] [--water clear|turbid]`:
-//! write a synthetic dive with exact ground truth as an EuRoC/ASL folder.
+//! `reefmap simulate --rig RIG --out DIR [--seconds S] [--fps F] [--seed N] [--water clear|turbid]
+//! [--blackout START:LEN]... [--jolt T]...`: write a synthetic dive with exact ground truth as an
+//! EuRoC/ASL folder.
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -8,7 +9,7 @@ use anyhow::Context;
 
 use super::{bad_argument, bad_input};
 use crate::rig::rigfile::{Rig, RigError};
-use crate::sim::{SimError, SimParams, WaterKind, simulate};
+use crate::sim::{Blackout, SimError, SimParams, WaterKind, simulate};
 
 /// Write a synthetic reef dive with ground truth (EuRoC/ASL folder, groundtruth.tum,
 /// groundtruth_cam0.tum, truth/seabed.ply).
@@ -32,6 +33,15 @@ pub struct Args {
     /// Water preset.
     #[arg(long, value_enum, default_value_t = WaterKind::Clear)]
     pub water: WaterKind,
+    /// Textureless frames from START for LEN seconds (from the dive start; repeatable): every
+    /// camera sees only the water's veiling light, as in a sediment cloud. E.g. 4.25:1.5.
+    #[arg(long, value_name = "START:LEN")]
+    pub blackout: Vec<Blackout>,
+    /// A knock centred at T seconds (repeatable): a smooth 1 s bump of 17 deg roll and 20 cm
+    /// sway, in the ground truth and the IMU. Centre it in a 1.5 s blackout (T = START + 0.75)
+    /// to test IMU aiding through textureless frames.
+    #[arg(long, value_name = "T")]
+    pub jolt: Vec<f64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -59,6 +69,8 @@ impl Args {
             fps: self.fps,
             seed: self.seed,
             water: self.water,
+            blackouts: self.blackout.clone(),
+            jolts: self.jolt.clone(),
             ..SimParams::default()
         };
         let show = !self.quiet && !self.json && std::io::stderr().is_terminal();

@@ -10,6 +10,14 @@
 //! Determinism: every random draw comes from a ChaCha8 stream seeded from `(seed, purpose)`
 //! (and the camera and frame for image noise), so the same seed gives byte-identical output
 //! however many threads render. Clocks: frame `k` is stamped `T0_NS + round(k / fps * 1e9)`.
+//!
+//! Events (issue 5, for testing IMU aiding through textureless water): a [`Blackout`] makes the
+//! frames in `[start_s, start_s + len_s)` show only the water's veiling light (a sediment cloud:
+//! no reef, no fauna, the usual vignetting and sensor noise); a jolt ([`motion::Jolt`]) knocks
+//! the diver with a smooth bump of roll and sway, which the ground truth and the IMU include.
+//! The world (reef extent, snow, fish) is laid out for the motion without jolts, so a dive with
+//! events sees the same reef as the dive without them, and its frames outside the blackouts
+//! and jolts are byte-identical to that dive's.
 
 pub mod fauna;
 pub mod imu;
@@ -41,7 +49,7 @@ use crate::io::tum::{StampedPose, write_tum};
 use crate::rig::rigfile::Rig;
 use fauna::{Fish, Snowflake};
 use imu::InertialRecord;
-use motion::{DiverMotion, MotionParams};
+use motion::{DiverMotion, Jolt, MotionParams};
 use reef::{Reef, ReefParams};
 use render::{Lamp, Scene, Sensor, Water};
 
@@ -65,7 +73,46 @@ impl WaterKind {
     }
 }
 
-/// Parameters of a simulated dive.
+/// A stretch of textureless frames: every camera sees only the water's veiling light for the
+/// frames stamped in `[start_s, start_s + len_s)` (seconds from the first frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Blackout {
+    pub start_s: f64,
+    pub len_s: f64,
+}
+
+impl Blackout {
+    /// Whether the frame at `rel_ns` (nanoseconds from the first frame) is blacked out; the
+    /// ends are rounded to whole nanoseconds, so the test is exact.
+    pub fn contains(&self, rel_ns: i64) -> bool {
+        let start_ns = (self.start_s * 1e9).round() as i64;
+        let end_ns = ((self.start_s + self.len_s) * 1e9).round() as i64;
+        (start_ns..end_ns).contains(&rel_ns)
+    }
+}
+
+impl std::str::FromStr for Blackout {
+    type Err = String;
+
+    /// `START:LEN` in seconds, e.g. `4.25:1.5`.
+    fn from_str(text: &str) -> Result<Self, Self::Err> {
+        let (start, len) = text
+            .split_once(':')
+            .ok_or_else(|| format!("expected START:LEN in seconds, got {text:?}"))?;
+        let num = |v: &str| {
+            v.trim()
+                .parse::<f64>()
+                .map_err(|e| format!("{v:?} in {text:?} is not a number: {e}"))
+        };
+        Ok(Self {
+            start_s: num(start)?,
+            len_s: num(len)?,
+        })
+    }
+}
+
+/// Parameters of a simulated dive. The event lists (`blackouts`, `jolts`) are empty by default,
+/// and then the dive is exactly the one without them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimParams {
     pub seconds: f64,
@@ -76,6 +123,61 @@ pub struct SimParams {
     pub reef: ReefParams,
     pub motion: MotionParams,
     pub fish: usize,
+    /// Stretches of textureless frames.
+    pub blackouts: Vec<Blackout>,
+    /// Centres (seconds from the first frame) of jolts ([`Jolt::at`]).
+    pub jolts: Vec<f64>,
+}
+
+impl SimParams {
+    /// Whether the frame at `rel_ns` (nanoseconds from the first frame) is blacked out.
+    pub fn blacked_out(&self, rel_ns: i64) -> bool {
+        self.blackouts.iter().any(|b| b.contains(rel_ns))
+    }
+
+    /// Check the events against the dive's length.
+    ///
+    /// # Errors
+    /// [`SimError::BadParameter`] for a blackout that starts before 0 or ends after the dive,
+    /// a non-positive blackout length, or a jolt centred outside the dive.
+    pub fn check_events(&self) -> Result<(), SimError> {
+        let bad = |what, value, expected| {
+            Err(SimError::BadParameter {
+                what,
+                value,
+                expected,
+            })
+        };
+        for b in &self.blackouts {
+            if !(b.start_s.is_finite() && b.start_s >= 0.0 && b.start_s < self.seconds) {
+                return bad(
+                    "blackout START",
+                    b.start_s,
+                    "0 <= START < seconds (seconds from the dive start)",
+                );
+            }
+            if !(b.len_s.is_finite() && b.len_s > 0.0) {
+                return bad("blackout LEN", b.len_s, "LEN > 0 seconds");
+            }
+            if b.start_s + b.len_s > self.seconds + 1e-9 {
+                return bad(
+                    "blackout START + LEN",
+                    b.start_s + b.len_s,
+                    "the blackout ends inside the dive: START + LEN <= seconds",
+                );
+            }
+        }
+        for &t in &self.jolts {
+            if !(t.is_finite() && (0.0..=self.seconds).contains(&t)) {
+                return bad(
+                    "jolt T",
+                    t,
+                    "0 <= T <= seconds (seconds from the dive start)",
+                );
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for SimParams {
@@ -89,6 +191,8 @@ impl Default for SimParams {
             reef: ReefParams::default(),
             motion: MotionParams::default(),
             fish: 2,
+            blackouts: Vec::new(),
+            jolts: Vec::new(),
         }
     }
 }
@@ -136,6 +240,12 @@ pub struct DiveSummary {
     pub reef_triangles: usize,
     pub marine_snow: usize,
     pub fish: usize,
+    /// `[start_s, len_s]` of each blackout (left out when there are none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub blackouts: Vec<[f64; 2]>,
+    /// Centre of each jolt in seconds (left out when there are none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub jolts: Vec<f64>,
 }
 
 /// What a simulation wrote, and how long it took.
@@ -174,7 +284,8 @@ impl World {
     /// Build the world for `rig` and `params`.
     ///
     /// # Errors
-    /// [`SimError::BadParameter`] for a non-positive duration.
+    /// [`SimError::BadParameter`] for a non-positive duration or events outside the dive
+    /// ([`SimParams::check_events`]).
     pub fn new(rig: &Rig, params: &SimParams) -> Result<Self, SimError> {
         if !(params.seconds.is_finite() && params.seconds > 0.0 && params.seconds <= 3600.0) {
             return Err(SimError::BadParameter {
@@ -183,9 +294,11 @@ impl World {
                 expected: "0 < seconds <= 3600",
             });
         }
+        params.check_events()?;
         // The diver holds the rig so that cam0 looks straight down at the reef.
         let mount = motion::mount_looking_down(&rig.calib.cameras[0].body_from_cam.rotation);
-        let motion = DiverMotion::random(
+        // The world is laid out for the motion without jolts (see the module docs).
+        let base_motion = DiverMotion::random(
             params.motion,
             mount,
             &mut rng_for(params.seed, &[PURPOSE_MOTION]),
@@ -198,7 +311,7 @@ impl World {
         let steps = (params.seconds * 10.0).ceil() as usize + 10;
         for k in 0..=steps {
             let t = -0.5 + (params.seconds + 1.0) * k as f64 / steps as f64;
-            let p = motion.state(t).world_from_body.translation.vector;
+            let p = base_motion.state(t).world_from_body.translation.vector;
             lo = lo.inf(&p);
             hi = hi.sup(&p);
         }
@@ -237,6 +350,7 @@ impl World {
             &mut rng_for(params.seed, &[PURPOSE_FISH]),
         );
         let fish_mesh = fish.iter().map(|f| f.mesh(12, 20)).collect();
+        let motion = base_motion.with_jolts(params.jolts.iter().map(|&t| Jolt::at(t)).collect());
         // The lamp sits beside cam0 and shines along its optical axis.
         let body_from_cam0 = rig.calib.cameras[0].body_from_cam;
         let body_from_lamp = Isometry3::from_parts(
@@ -384,18 +498,29 @@ fn write_dive(
         render::Scratch::new,
         |scratch, k| -> Result<(), SimError> {
             let t = rel_s(stamps[k]);
+            let blank = params.blacked_out(stamps[k] - T0_NS);
             let scene = world.scene(t);
             let world_from_body = world.motion.state(t).world_from_body;
             for (i, cam) in rig.calib.cameras.iter().enumerate() {
                 let mut rng = rng_for(params.seed, &[PURPOSE_NOISE, i as u64, k as u64]);
-                let view = render::render_view(
-                    &scene,
-                    &cam.camera,
-                    &(world_from_body * cam.body_from_cam),
-                    &sensor_for(rig, i),
-                    scratch,
-                    &mut rng,
-                );
+                let view = if blank {
+                    render::render_veil(
+                        &world.water,
+                        &cam.camera,
+                        &sensor_for(rig, i),
+                        scratch,
+                        &mut rng,
+                    )
+                } else {
+                    render::render_view(
+                        &scene,
+                        &cam.camera,
+                        &(world_from_body * cam.body_from_cam),
+                        &sensor_for(rig, i),
+                        scratch,
+                        &mut rng,
+                    )
+                };
                 let path = mav0
                     .join(&rig.file.cameras[i].folder)
                     .join("data")
@@ -549,6 +674,12 @@ fn write_dive(
         reef_triangles: mesh.triangles.len(),
         marine_snow: world.snow.len(),
         fish: world.fish.len(),
+        blackouts: params
+            .blackouts
+            .iter()
+            .map(|b| [b.start_s, b.len_s])
+            .collect(),
+        jolts: params.jolts.clone(),
     };
     let json = dir.join("sim.json");
     let text = serde_json::to_string_pretty(&dive).unwrap_or_default();

@@ -11,6 +11,12 @@
 //! `mount` rotation, so `world_from_body = world_from_diver * mount` and
 //! `w_body = mount^-1 w`. [`mount_looking_down`] picks the mount that points cam0 straight down
 //! with the top of its image forward, whatever the rig's body frame.
+//!
+//! Jolts ([`Jolt`], issue 5): a knock that the diver absorbs, added to the roll angle and the
+//! sway as the bump `b(t) = sin^4(pi s)`, `s = (t - t_c) / D + 1/2` for `0 <= s <= 1` (zero
+//! outside), so the roll gains `roll_rad b(t)` and the sway `sway_m b(t)`. The bump is C^3 (value
+//! and first three derivatives vanish at both ends), so velocity, acceleration and body rate stay
+//! exact: `b' = 4 sin^3 cos (pi / D)` and `b'' = (12 sin^2 cos^2 - 4 sin^4) (pi / D)^2`.
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, RngExt};
@@ -48,6 +54,48 @@ fn sum(hs: &[Harmonic], t: f64) -> [f64; 3] {
         let v = h.eval(t);
         [acc[0] + v[0], acc[1] + v[1], acc[2] + v[2]]
     })
+}
+
+/// A smooth knock centred at `centre_s`: roll (about the diver's forward axis) and sway
+/// (lateral) rise from zero to their peak at the centre and return to zero, over `duration_s`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jolt {
+    pub centre_s: f64,
+    pub duration_s: f64,
+    /// Peak extra roll.
+    pub roll_rad: f64,
+    /// Peak extra sway (the diver's y, to the left of the transect).
+    pub sway_m: f64,
+}
+
+impl Jolt {
+    /// The jolt of issue 5 centred at `centre_s`: 17 deg of roll and 20 cm of sway over 1.0 s,
+    /// so that it fits with margin inside a 1.5 s blackout centred on it.
+    pub fn at(centre_s: f64) -> Self {
+        Self {
+            centre_s,
+            duration_s: 1.0,
+            roll_rad: 17_f64.to_radians(),
+            sway_m: 0.20,
+        }
+    }
+
+    /// The bump `sin^4(pi s)` and its first and second time derivatives at `t`.
+    #[inline]
+    pub fn bump(&self, t: f64) -> [f64; 3] {
+        let s = (t - self.centre_s) / self.duration_s + 0.5;
+        if !(0.0..=1.0).contains(&s) {
+            return [0.0; 3];
+        }
+        let k = std::f64::consts::PI / self.duration_s;
+        let (sn, cs) = (std::f64::consts::PI * s).sin_cos();
+        let (s2, c2) = (sn * sn, cs * cs);
+        [
+            s2 * s2,
+            4.0 * s2 * sn * cs * k,
+            (12.0 * s2 * c2 - 4.0 * s2 * s2) * k * k,
+        ]
+    }
 }
 
 /// How strongly the diver moves.
@@ -100,6 +148,8 @@ pub struct DiverMotion {
     roll: Vec<Harmonic>,
     pitch: Vec<Harmonic>,
     yaw: Vec<Harmonic>,
+    /// Knocks added on top of the harmonic motion (none by default).
+    pub jolts: Vec<Jolt>,
 }
 
 impl DiverMotion {
@@ -121,22 +171,37 @@ impl DiverMotion {
             yaw: three(params.yaw_rad),
             params,
             mount,
+            jolts: Vec::new(),
         }
+    }
+
+    /// The same trajectory with `jolts` added.
+    pub fn with_jolts(mut self, jolts: Vec<Jolt>) -> Self {
+        self.jolts = jolts;
+        self
     }
 
     /// Position, velocity, acceleration, orientation and body rate at `t_s` (seconds from the
     /// start of the dive).
     pub fn state(&self, t_s: f64) -> BodyState {
-        let (sx, sy, sz) = (
+        let (sx, mut sy, sz) = (
             sum(&self.surge, t_s),
             sum(&self.sway, t_s),
             sum(&self.heave, t_s),
         );
+        let mut roll = sum(&self.roll, t_s);
+        for jolt in &self.jolts {
+            let b = jolt.bump(t_s);
+            for d in 0..3 {
+                sy[d] += jolt.sway_m * b[d];
+                roll[d] += jolt.roll_rad * b[d];
+            }
+        }
         let v = self.params.speed_m_s;
         let position = Vector3::new(v * t_s + sx[0], sy[0], self.params.altitude_m + sz[0]);
         let velocity = Vector3::new(v + sx[1], sy[1], sz[1]);
         let accel = Vector3::new(sx[2], sy[2], sz[2]);
-        let [r, rd, _] = sum(&self.roll, t_s);
+        let [r, rd, _] = roll;
         let [p, pd, _] = sum(&self.pitch, t_s);
         let [y, yd, _] = sum(&self.yaw, t_s);
         let rotation = UnitQuaternion::from_euler_angles(r, p, y) * self.mount;
@@ -203,6 +268,47 @@ mod tests {
                 s.angular_rate_in_body_rad_s
             );
         }
+    }
+
+    #[test]
+    fn jolt_derivatives_match_finite_differences() {
+        let mount = UnitQuaternion::from_euler_angles(0.3, -1.2, 2.0);
+        let base = DiverMotion::random(
+            MotionParams::default(),
+            mount,
+            &mut ChaCha8Rng::seed_from_u64(4),
+        );
+        let m = base.clone().with_jolts(vec![Jolt::at(2.0), Jolt::at(2.7)]);
+        let h = 1e-4;
+        for k in 0..=120 {
+            let t = 1.3 + k as f64 * 0.0177;
+            let s = m.state(t);
+            let (a, b) = (m.state(t - h), m.state(t + h));
+            let v_fd = (b.world_from_body.translation.vector
+                - a.world_from_body.translation.vector)
+                / (2.0 * h);
+            assert!((v_fd - s.velocity_in_world_m_s).norm() < 1e-6, "t = {t}");
+            let acc_fd = (b.velocity_in_world_m_s - a.velocity_in_world_m_s) / (2.0 * h);
+            assert!((acc_fd - s.accel_in_world_m_s2).norm() < 1e-5, "t = {t}");
+            let rel = a.world_from_body.rotation.inverse() * b.world_from_body.rotation;
+            let w_fd = rel.scaled_axis() / (2.0 * h);
+            assert!(
+                (w_fd - s.angular_rate_in_body_rad_s).norm() < 1e-6,
+                "t = {t}"
+            );
+        }
+        // The bump peaks at its centre and vanishes outside its duration.
+        let jolt = Jolt::at(2.0);
+        assert_eq!(jolt.bump(2.0)[0], 1.0);
+        assert_eq!(jolt.bump(1.49), [0.0; 3]);
+        assert_eq!(jolt.bump(2.51), [0.0; 3]);
+        let sway = |mo: &DiverMotion, t: f64| mo.state(t).world_from_body.translation.y;
+        assert!((sway(&m, 2.0) - sway(&base, 2.0) - 0.20).abs() < 1e-12);
+        assert_eq!(sway(&m, 1.2), sway(&base, 1.2));
+        // 17 deg about the diver's forward axis at the peak.
+        let d = base.state(2.0).world_from_body.rotation.inverse()
+            * m.state(2.0).world_from_body.rotation;
+        assert!((d.angle().to_degrees() - 17.0).abs() < 1e-9);
     }
 
     #[test]

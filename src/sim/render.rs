@@ -458,6 +458,40 @@ fn rasterise_reef(reef: &Reef, proj: &Projector<'_>, target: &mut Target) {
     }
 }
 
+/// cos^4-like vignetting (times the camera's gain) at normalised image coordinates `(xn, yn)`,
+/// from the pixel's (approximate) ray angle.
+#[inline]
+fn vignette(xn: f32, yn: f32, gain: f32) -> f32 {
+    let c2 = 1.0 / (1.0 + xn * xn + yn * yn);
+    (0.35 + 0.65 * c2 * c2) * gain
+}
+
+/// A view with no texture at all (a sediment cloud or open water, [`super::Blackout`]): every
+/// pixel sees the veiling light `B` of `water`, then vignetting, optics blur, sensor noise and
+/// gamma as [`render_view`] applies them. The depth is `+inf` everywhere.
+pub fn render_veil(
+    water: &Water,
+    camera: &Camera,
+    sensor: &Sensor,
+    scratch: &mut Scratch,
+    rng: &mut impl Rng,
+) -> View {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let (inv_fx, inv_fy) = ((1.0 / camera.fx) as f32, (1.0 / camera.fy) as f32);
+    let (cx, cy) = (camera.cx as f32, camera.cy as f32);
+    scratch.linear.clear();
+    scratch.linear.extend((0..w * h).map(|k| {
+        let (x, y) = ((k % w) as f32, (k / w) as f32);
+        let v = vignette((x - cx) * inv_fx, (y - cy) * inv_fy, sensor.gain);
+        water.backscatter.map(|b| b * v)
+    }));
+    blur3(&mut scratch.linear, &mut scratch.tmp, w, h);
+    View {
+        image: finish(&scratch.linear, w, h, sensor, rng),
+        depth_m: vec![f32::INFINITY; w * h],
+    }
+}
+
 /// Linear radiance of every pixel into `out`. Object ids: 0 is the reef, `1 + k` is fish `k`.
 fn shade(
     scene: &Scene<'_>,
@@ -482,10 +516,7 @@ fn shade(
         let yn = (y as f32 - cy) * inv_fy;
         for x in 0..w {
             let k = y * w + x;
-            // cos^4-like vignetting from the pixel's (approximate) ray angle.
-            let xn = (x as f32 - cx) * inv_fx;
-            let c2 = 1.0 / (1.0 + xn * xn + yn * yn);
-            let vignette = (0.35 + 0.65 * c2 * c2) * sensor.gain;
+            let vignette = vignette((x as f32 - cx) * inv_fx, yn, sensor.gain);
             let obj = target.object[k];
             if obj == NO_HIT {
                 out[k] = water.backscatter.map(|b| b * vignette);
