@@ -690,3 +690,63 @@ fn write_dive(
         wall_s: 0.0,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blackout_parses_start_colon_len() {
+        let b: Blackout = "4.25:1.5".parse().unwrap();
+        assert_eq!(
+            b,
+            Blackout {
+                start_s: 4.25,
+                len_s: 1.5
+            }
+        );
+        for bad in ["4.25", "a:1", "1:", ":1", "1:2:3"] {
+            assert!(bad.parse::<Blackout>().is_err(), "{bad}");
+        }
+        // Half-open in whole nanoseconds.
+        assert!(!b.contains(4_249_999_999));
+        assert!(b.contains(4_250_000_000));
+        assert!(b.contains(5_749_999_999));
+        assert!(!b.contains(5_750_000_000));
+    }
+
+    #[test]
+    fn events_outside_the_dive_are_bad_parameters() {
+        let with = |blackouts: Vec<(f64, f64)>, jolts: Vec<f64>| SimParams {
+            seconds: 6.0,
+            blackouts: blackouts
+                .into_iter()
+                .map(|(start_s, len_s)| Blackout { start_s, len_s })
+                .collect(),
+            jolts,
+            ..SimParams::default()
+        };
+        assert!(
+            with(vec![(0.0, 6.0), (2.25, 1.5)], vec![0.0, 3.0, 6.0])
+                .check_events()
+                .is_ok()
+        );
+        for params in [
+            with(vec![(-0.1, 1.0)], vec![]),
+            with(vec![(6.0, 0.5)], vec![]),
+            with(vec![(1.0, 0.0)], vec![]),
+            with(vec![(1.0, -1.0)], vec![]),
+            with(vec![(5.0, 1.5)], vec![]),
+            with(vec![(f64::NAN, 1.0)], vec![]),
+            with(vec![(1.0, f64::INFINITY)], vec![]),
+            with(vec![], vec![-0.5]),
+            with(vec![], vec![6.5]),
+            with(vec![], vec![f64::NAN]),
+        ] {
+            assert!(
+                matches!(params.check_events(), Err(SimError::BadParameter { .. })),
+                "{params:?}"
+            );
+        }
+    }
+}

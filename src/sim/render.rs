@@ -780,4 +780,42 @@ mod tests {
         // Turbid water is green-grey: green and blue above red.
         assert!(centre[1] > centre[0] && centre[2] > centre[0], "{centre:?}");
     }
+
+    #[test]
+    fn veil_is_the_open_water_view() {
+        // With nothing in view, render_view and render_veil see the same light through the same
+        // vignetting, blur, noise and gamma: the images are byte-identical for one noise seed.
+        let rig = Rig::load("aquasensor-v1").unwrap();
+        let camera = &rig.calib.cameras[1].camera;
+        let reef = Reef::generate(
+            (-0.5, 0.5),
+            (-0.5, 0.5),
+            &ReefParams::default(),
+            &mut ChaCha8Rng::seed_from_u64(3),
+        );
+        let world_from_cam =
+            Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.5), UnitQuaternion::identity());
+        for (water, color) in [(Water::clear(), false), (Water::turbid(), true)] {
+            let scene = Scene::reef_only(&reef, water, world_from_cam, 1.9);
+            let sensor = Sensor::new(color, 0.96);
+            let mut scratch = Scratch::new();
+            let open = render_view(
+                &scene,
+                camera,
+                &world_from_cam,
+                &sensor,
+                &mut scratch,
+                &mut ChaCha8Rng::seed_from_u64(9),
+            );
+            let veil = render_veil(
+                &water,
+                camera,
+                &sensor,
+                &mut scratch,
+                &mut ChaCha8Rng::seed_from_u64(9),
+            );
+            assert_eq!(open.image, veil.image);
+            assert!(veil.depth_m.iter().all(|d| d.is_infinite()));
+        }
+    }
 }
