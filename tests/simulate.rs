@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::UnitQuaternion;
-use reefmap::io::euroc::{ReadOptions, read_euroc};
+use reefmap::io::euroc::{GroundTruthState, ImuSample, ReadOptions, read_euroc};
 use reefmap::io::tum::read_tum;
 use serde_json::Value;
 
@@ -101,6 +101,56 @@ fn simulated_dive_reads_back_with_inspect() {
     );
 }
 
+/// Gyro integrated (midpoint rule) over IMU samples `start..end` against the ground-truth
+/// relative rotation: (error, error with the true bias removed) in degrees.
+fn gyro_error_deg(
+    imu: &[ImuSample],
+    gt: &[GroundTruthState],
+    start: usize,
+    end: usize,
+) -> (f64, f64) {
+    let (mut q, mut q_unbiased) = (UnitQuaternion::identity(), UnitQuaternion::identity());
+    for k in start..end {
+        let dt = (imu[k + 1].t_ns - imu[k].t_ns) as f64 * 1e-9;
+        let w = (imu[k].gyro_rad_s + imu[k + 1].gyro_rad_s) * 0.5;
+        let b = (gt[k].gyro_bias_rad_s.unwrap() + gt[k + 1].gyro_bias_rad_s.unwrap()) * 0.5;
+        q *= UnitQuaternion::from_scaled_axis(w * dt);
+        q_unbiased *= UnitQuaternion::from_scaled_axis((w - b) * dt);
+    }
+    let truth = gt[start].world_from_body.rotation.inverse() * gt[end].world_from_body.rotation;
+    (
+        q.angle_to(&truth).to_degrees(),
+        q_unbiased.angle_to(&truth).to_degrees(),
+    )
+}
+
+/// Accelerometer residual of IMU sample `k` (1 <= k < len - 1): the measured specific force less
+/// the true bias against R^T (a + g), with the acceleration from the ground-truth velocity. It
+/// is within the accelerometer's white noise (2e-3 / sqrt(0.005 s) = 0.028 m/s^2 per axis).
+fn accel_residual(imu: &[ImuSample], gt: &[GroundTruthState], k: usize) -> f64 {
+    let dt = (gt[k + 1].t_ns - gt[k - 1].t_ns) as f64 * 1e-9;
+    let a =
+        (gt[k + 1].velocity_in_world_m_s.unwrap() - gt[k - 1].velocity_in_world_m_s.unwrap()) / dt;
+    let expected =
+        gt[k].world_from_body.rotation.inverse() * (a + nalgebra::Vector3::new(0.0, 0.0, 9.81));
+    (imu[k].accel_m_s2 - gt[k].accel_bias_m_s2.unwrap() - expected).norm()
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The IMU samples and ground-truth states of a simulated dive (one state per sample).
+fn imu_and_truth(dir: &Path) -> (Vec<ImuSample>, Vec<GroundTruthState>) {
+    let rec = read_euroc(dir, &ReadOptions::default()).unwrap();
+    let imu = rec.imu.expect("imu0").samples;
+    let gt = rec.ground_truth.expect("ground truth").states;
+    assert_eq!(imu.len(), gt.len());
+    assert!(imu.iter().zip(&gt).all(|(i, g)| i.t_ns == g.t_ns));
+    (imu, gt)
+}
+
 #[test]
 fn simulated_imu_is_consistent_with_ground_truth() {
     let dir = tempfile::tempdir().unwrap();
@@ -108,37 +158,17 @@ fn simulated_imu_is_consistent_with_ground_truth() {
         dir.path(),
         &["--seconds", "6", "--fps", "1", "--seed", "11"],
     );
-    let rec = read_euroc(dir.path(), &ReadOptions::default()).unwrap();
-    let imu = rec.imu.expect("imu0").samples;
-    let gt = rec.ground_truth.expect("ground truth").states;
-    assert_eq!(imu.len(), gt.len());
+    let (imu, gt) = imu_and_truth(dir.path());
     assert!(
         gt.iter()
             .all(|s| s.gyro_bias_rad_s.is_some() && s.accel_bias_m_s2.is_some())
     );
     // Gyro integrated over 0.5 s windows against the relative ground-truth rotation.
     let window = 100; // 0.5 s at 200 Hz
-    let mut errors_deg = Vec::new();
-    let mut errors_unbiased_deg = Vec::new();
-    for start in (0..imu.len() - window).step_by(window) {
-        let (mut q, mut q_unbiased) = (UnitQuaternion::identity(), UnitQuaternion::identity());
-        for k in start..start + window {
-            let dt = (imu[k + 1].t_ns - imu[k].t_ns) as f64 * 1e-9;
-            // Midpoint rule on the rate.
-            let w = (imu[k].gyro_rad_s + imu[k + 1].gyro_rad_s) * 0.5;
-            let b = (gt[k].gyro_bias_rad_s.unwrap() + gt[k + 1].gyro_bias_rad_s.unwrap()) * 0.5;
-            q *= UnitQuaternion::from_scaled_axis(w * dt);
-            q_unbiased *= UnitQuaternion::from_scaled_axis((w - b) * dt);
-        }
-        let truth = gt[start].world_from_body.rotation.inverse()
-            * gt[start + window].world_from_body.rotation;
-        errors_deg.push(q.angle_to(&truth).to_degrees());
-        errors_unbiased_deg.push(q_unbiased.angle_to(&truth).to_degrees());
-    }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    let (mut errors_deg, mut errors_unbiased_deg): (Vec<f64>, Vec<f64>) = (0..imu.len() - window)
+        .step_by(window)
+        .map(|start| gyro_error_deg(&imu, &gt, start, start + window))
+        .unzip();
     let (m, mu) = (median(&mut errors_deg), median(&mut errors_unbiased_deg));
     assert!(errors_deg.len() >= 12);
     assert!(m < 0.3, "median gyro error over 0.5 s: {m} deg");
@@ -152,21 +182,192 @@ fn simulated_imu_is_consistent_with_ground_truth() {
         (mean_norm - 9.81).abs() < 0.05,
         "mean |accel| = {mean_norm}"
     );
-    // Specific force: R^T (a + g) with the acceleration from the ground-truth velocity, to
-    // within the accelerometer's white noise (2e-3 / sqrt(0.005 s) = 0.028 m/s^2 per axis).
     let mut residuals: Vec<f64> = (1..imu.len() - 1)
-        .map(|k| {
-            let dt = (gt[k + 1].t_ns - gt[k - 1].t_ns) as f64 * 1e-9;
-            let a = (gt[k + 1].velocity_in_world_m_s.unwrap()
-                - gt[k - 1].velocity_in_world_m_s.unwrap())
-                / dt;
-            let expected = gt[k].world_from_body.rotation.inverse()
-                * (a + nalgebra::Vector3::new(0.0, 0.0, 9.81));
-            (imu[k].accel_m_s2 - gt[k].accel_bias_m_s2.unwrap() - expected).norm()
-        })
+        .map(|k| accel_residual(&imu, &gt, k))
         .collect();
     let m = median(&mut residuals);
     assert!(m < 0.06, "median accelerometer residual {m} m/s^2");
+}
+
+/// Texture of an 8-bit image: blurred by a 5x5 box (edges clamped) to average the sensor noise
+/// down, then the standard deviation inside each 32x32 tile (so that the smooth vignetting
+/// hardly counts), averaged over the tiles; in grey levels.
+fn texture(png: &[u8]) -> f64 {
+    let img = image::load_from_memory(png).unwrap().to_luma8();
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let at = |x: i64, y: i64| {
+        f64::from(img.get_pixel(x.clamp(0, w - 1) as u32, y.clamp(0, h - 1) as u32)[0])
+    };
+    let blurred = |x: i64, y: i64| {
+        let mut s = 0.0;
+        for dy in -2..=2 {
+            for dx in -2..=2 {
+                s += at(x + dx, y + dy);
+            }
+        }
+        s / 25.0
+    };
+    let tile = 32;
+    let mut stds = Vec::new();
+    for ty in 0..h / tile {
+        for tx in 0..w / tile {
+            let v: Vec<f64> = (0..tile * tile)
+                .map(|k| blurred(tx * tile + k % tile, ty * tile + k / tile))
+                .collect();
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64;
+            stds.push(var.sqrt());
+        }
+    }
+    stds.iter().sum::<f64>() / stds.len() as f64
+}
+
+#[test]
+fn issue5_blackout_frames_have_no_texture_and_the_rest_is_unchanged() {
+    let (plain, dark) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let args = ["--seconds", "1.2", "--fps", "5", "--seed", "3"];
+    simulate(plain.path(), &args);
+    let report = simulate(
+        dark.path(),
+        &[&args[..], &["--blackout", "0.4:0.4"]].concat(),
+    );
+    assert_eq!(report["blackouts"], serde_json::json!([[0.4, 0.4]]));
+    let sim_json: Value =
+        serde_json::from_slice(&std::fs::read(dark.path().join("sim.json")).unwrap()).unwrap();
+    assert_eq!(sim_json["blackouts"], serde_json::json!([[0.4, 0.4]]));
+    let (fp, fd) = (all_files(plain.path()), all_files(dark.path()));
+    assert_eq!(fp.keys().collect::<Vec<_>>(), fd.keys().collect::<Vec<_>>());
+    // Frames at 0.4 and 0.6 s are blank in all three cameras; everything else but sim.json
+    // is byte-identical to the dive without the blackout.
+    let blank_stamps = ["1700000000400000000.png", "1700000000600000000.png"];
+    let mut blank = 0;
+    for (path, bytes) in &fp {
+        let name = path.file_name().unwrap().to_str().unwrap();
+        if blank_stamps.contains(&name) {
+            blank += 1;
+            let (textured, veiled) = (texture(bytes), texture(&fd[path]));
+            assert!(
+                veiled < 1.0 && textured > 8.0 * veiled,
+                "{}: texture {veiled} grey levels with the blackout, {textured} without",
+                path.display()
+            );
+        } else if name != "sim.json" {
+            assert!(bytes == &fd[path], "{} differs", path.display());
+        }
+    }
+    assert_eq!(blank, 6);
+}
+
+#[test]
+fn issue5_jolt_rolls_and_sways_the_ground_truth_and_the_imu_follows() {
+    let (plain, jolted) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let args = ["--seconds", "3", "--fps", "2", "--seed", "11"];
+    simulate(plain.path(), &args);
+    let report = simulate(jolted.path(), &[&args[..], &["--jolt", "1.5"]].concat());
+    assert_eq!(report["jolts"], serde_json::json!([1.5]));
+    let (_, gt0) = imu_and_truth(plain.path());
+    let (imu, gt) = imu_and_truth(jolted.path());
+    let t_s = |g: &GroundTruthState| (g.t_ns - 1_700_000_000_000_000_000) as f64 * 1e-9;
+    let mut peak = None;
+    for (a, b) in gt0.iter().zip(&gt) {
+        assert_eq!(a.t_ns, b.t_ns);
+        let t = t_s(b);
+        let d_roll_deg = a
+            .world_from_body
+            .rotation
+            .angle_to(&b.world_from_body.rotation)
+            .to_degrees();
+        let d = b.world_from_body.translation.vector - a.world_from_body.translation.vector;
+        // Only the sway (world y) moves.
+        assert!(d.x.abs() < 1e-9 && d.z.abs() < 1e-9, "t = {t}: {d}");
+        if (t - 1.5).abs() > 0.5 + 1e-6 {
+            assert!(
+                d_roll_deg < 1e-6 && d.y.abs() < 1e-9,
+                "t = {t}: {d_roll_deg} deg, {} m",
+                d.y
+            );
+        }
+        if (t - 1.5).abs() < 1e-6 {
+            peak = Some((d_roll_deg, d.y));
+        }
+    }
+    let (roll_deg, sway_m) = peak.expect("a ground-truth state at the jolt's centre");
+    assert!((roll_deg - 17.0).abs() < 1e-3, "peak roll {roll_deg} deg");
+    assert!((sway_m - 0.20).abs() < 1e-6, "peak sway {sway_m} m");
+    // The roll is about the diver's forward axis (the AQUASENSOR body x).
+    let k = gt.iter().position(|g| (t_s(g) - 1.5).abs() < 1e-6).unwrap();
+    let rel = gt0[k].world_from_body.rotation.inverse() * gt[k].world_from_body.rotation;
+    let axis = rel.axis().unwrap();
+    assert!(axis.x.abs() > 0.999_999, "{axis:?}");
+    // Gyro integrated across the whole jolt (0.9 .. 2.1 s) and over 0.25 s windows inside it.
+    let index = |t: f64| gt.iter().position(|g| (t_s(g) - t).abs() < 1e-6).unwrap();
+    let (e, eu) = gyro_error_deg(&imu, &gt, index(0.9), index(2.1));
+    assert!(
+        e < 0.5 && eu < 0.05,
+        "gyro across the jolt: {e} deg, {eu} deg bias-corrected"
+    );
+    for w in 0..4 {
+        let t = 1.0 + 0.25 * f64::from(w);
+        let (e, eu) = gyro_error_deg(&imu, &gt, index(t), index(t + 0.25));
+        assert!(
+            e < 0.2 && eu < 0.03,
+            "gyro {t} .. {} s: {e} deg, {eu} deg",
+            t + 0.25
+        );
+    }
+    // The specific force stays exact through the jolt.
+    let mut residuals: Vec<f64> = (index(1.0)..index(2.0))
+        .map(|k| accel_residual(&imu, &gt, k))
+        .collect();
+    let m = median(&mut residuals);
+    assert!(
+        m < 0.06,
+        "median accelerometer residual in the jolt {m} m/s^2"
+    );
+    // The world is the same: same reef, and the frames away from the jolt are unchanged.
+    let (fp, fj) = (all_files(plain.path()), all_files(jolted.path()));
+    assert!(fp[Path::new("truth/seabed.ply")] == fj[Path::new("truth/seabed.ply")]);
+    for stamp in [
+        "1700000000000000000",
+        "1700000000500000000",
+        "1700000002500000000",
+    ] {
+        let png = PathBuf::from(format!("mav0/cam0/data/{stamp}.png"));
+        assert!(fp[&png] == fj[&png], "{} differs", png.display());
+    }
+    let png = PathBuf::from("mav0/cam0/data/1700000001500000000.png");
+    assert!(fp[&png] != fj[&png], "the jolt moves the view");
+}
+
+#[test]
+fn issue5_jolt_reaches_the_orientation_sensor() {
+    let (plain, jolted) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let args = ["--rig", "aquasensor-v2", "--seconds", "2", "--fps", "1"];
+    simulate(plain.path(), &args);
+    simulate(jolted.path(), &[&args[..], &["--jolt", "0.5"]].concat());
+    let orient = |dir: &Path| {
+        read_euroc(dir, &ReadOptions::default())
+            .unwrap()
+            .orientation
+            .expect("orient0")
+            .samples
+    };
+    let (o0, o) = (orient(plain.path()), orient(jolted.path()));
+    let at = |samples: &[reefmap::io::euroc::OrientationSample], t_ns: i64| {
+        samples
+            .iter()
+            .min_by_key(|s| (s.t_ns - t_ns).abs())
+            .unwrap()
+            .world_from_sensor
+    };
+    let peak = 1_700_000_000_500_000_000;
+    let d_deg = at(&o0, peak).angle_to(&at(&o, peak)).to_degrees();
+    assert!(
+        (d_deg - 17.0).abs() < 0.5,
+        "orientation sensor: {d_deg} deg at the jolt"
+    );
+    let calm = 1_700_000_001_500_000_000;
+    assert!(at(&o0, calm).angle_to(&at(&o, calm)).to_degrees() < 0.5);
 }
 
 #[test]
@@ -255,6 +456,13 @@ fn bad_arguments_exit_2_with_one_line() {
         vec!["simulate", "--out", out, "--seconds", "-1"],
         vec!["simulate", "--out", out, "--no-such-flag"],
         vec!["simulate", "--out", out, "--fps", "0"],
+        vec!["simulate", "--out", out, "--blackout", "0.5:0"],
+        vec!["simulate", "--out", out, "--blackout=-1:2"],
+        vec!["simulate", "--out", out, "--blackout", "19:2"],
+        vec!["simulate", "--out", out, "--blackout", "3"],
+        vec!["simulate", "--out", out, "--blackout", "x:1"],
+        vec!["simulate", "--out", out, "--jolt", "25"],
+        vec!["simulate", "--out", out, "--jolt", "-0.5"],
     ] {
         let o = reefmap(&args);
         assert_eq!(o.status.code(), Some(2), "{args:?}");
