@@ -1,29 +1,42 @@
 //! Orchestration of the stereo / trinocular path, frame by frame (no compute of its own):
 //! rectify every camera, disparity of the rectified reference image (multi-baseline for the
-//! trinocular rig), KLT tracks in the reference camera from the current keyframe (seeded with
-//! each track's last position), 3D-3D correspondences from the disparities at the keyframe and
-//! the frame with the error model, RANSAC over Horn's closed form, Levenberg-Marquardt on the
-//! inliers, and the pose as the keyframe's pose times the motion from it. Measuring against a
-//! keyframe rather than the previous frame keeps the per-frame errors from adding up while the
-//! keyframe lasts. A new keyframe (with fresh features) is taken when the inliers fall below
-//! `keyframe_inlier_ratio` of the keyframe's features or below `min_tracks / 2`.
+//! trinocular rig), KLT tracks in the reference camera from the current keyframe, 3D-3D
+//! correspondences from the disparities at the keyframe and the frame with the error model,
+//! RANSAC over Horn's closed form, Levenberg-Marquardt on the inliers, and the pose as the
+//! keyframe's pose times the motion from it. Measuring against a keyframe rather than the
+//! previous frame keeps the per-frame errors from adding up while the keyframe lasts. A new
+//! keyframe (with fresh features) is taken when the inliers fall below `keyframe_inlier_ratio`
+//! of the keyframe's features or below `min_tracks / 2`, and only from a frame with texture
+//! (at least `min_keyframe_features` corners): through blank water the old keyframe stays.
 //!
-//! Frames where the motion cannot be estimated (too few tracks, no consensus) keep the
-//! previous frame's motion (constant velocity), are counted as tracking-lost, and start a new
-//! keyframe. The IMU and the map come in later stages.
+//! Every frame's pose is first predicted: the rotation from the inertial aid (gyro integrated
+//! with the online bias, or the orientation sensor) or, without one, the previous frame's
+//! rotation increment; the position from the world velocity of the last tracked frames. The
+//! prediction places the KLT guesses (each feature moved from where it was last seen by the
+//! predicted motion, at its depth; from the keyframe directly after a lost frame), gives RANSAC
+//! its one-point hypotheses with the rotation known, and enters the LM solve as a rotation
+//! prior weighted by its covariance (gyro noise plus bias uncertainty). Vision rotations
+//! between each keyframe and its frames feed the gyro bias estimate.
+//!
+//! Frames where the motion cannot be estimated (too few tracks, no consensus) take the
+//! predicted pose: orientation from the IMU, position from the constant velocity (without an
+//! IMU, both from constant velocity), are marked lost, and the trajectory re-initialises from
+//! them when texture returns, continuous with the poses before the gap.
 
+use std::collections::VecDeque;
 use std::time::Instant;
 
 use image::GrayImage;
-use nalgebra::{Isometry3, Vector2};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::eval::formats::{PoseMatrix, Trajectory, TrajectoryFormat, TrajectoryPose};
 use crate::eval::{Alignment, EvalParams, evaluate};
-use crate::geometry::lm::{LmParams, PointPair, refine};
-use crate::geometry::ransac::{RansacParams, ransac_rigid};
+use crate::geometry::lm::{LmParams, PointPair, RotationPrior, refine_with_prior};
+use crate::geometry::ransac::{RansacParams, ransac_rigid, ransac_with_rotation};
+use crate::imu::{BiasParams, BodyRotation, InertialAid};
 use crate::io::tum::StampedPose;
 use crate::rig::Calibration;
 use crate::rig::calib::PairOrientation;
@@ -34,6 +47,18 @@ use crate::stereo::{DisparityMap, compute_disparity_multi};
 use crate::track::features::{FeatureParams, good_features};
 use crate::track::klt::{KltParams, Pyramid, track};
 
+/// Gravity in the world frame (z up; the world is gravity-aligned whenever an accelerometer
+/// aids the odometry: it starts at the ground truth's pose or the accelerometer's level).
+fn gravity_in_world() -> Vector3<f64> {
+    Vector3::new(0.0, 0.0, -crate::sim::imu::GRAVITY_M_S2)
+}
+
+/// Weight of each new gravity measurement in the low-passed one.
+const GRAVITY_SMOOTHING: f64 = 0.1;
+
+/// Features tried with each set of KLT guesses before the frame's tracking.
+const PROBE_FEATURES: usize = 48;
+
 /// Parameters of the odometry.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VoParams {
@@ -43,10 +68,28 @@ pub struct VoParams {
     pub ransac: RansacParams,
     pub lm: LmParams,
     pub error_model: ErrorModel,
+    pub bias: BiasParams,
     /// A keyframe is replaced when fewer inliers than half this remain.
     pub min_tracks: usize,
     /// ... or fewer than this fraction of its features.
     pub keyframe_inlier_ratio: f64,
+    /// A frame with fewer corners with a valid disparity than this does not become a keyframe
+    /// (blank water).
+    pub min_keyframe_features: usize,
+    /// Place the KLT guesses with the predicted motion (else: where each feature was last seen).
+    pub predict_tracks: bool,
+    /// Tracked frames the velocity is measured over.
+    pub velocity_frames: usize,
+    /// Only solves with this many inliers teach the gyro bias.
+    pub bias_min_inliers: usize,
+    /// Tracked frames (consecutive) the gravity direction is measured over.
+    pub gravity_frames: usize,
+    /// Fraction of the measured tilt error corrected at each tracked frame (0: no correction).
+    pub tilt_gain: f64,
+    /// Tilt errors below this are left alone (rad): the accelerometer bias, unknown, makes
+    /// gravity look tilted by `b_a / g` (about 0.2-0.4 deg for MEMS IMUs), so the filter bounds
+    /// the drift beyond that rather than chasing the bias.
+    pub tilt_deadband_rad: f64,
     pub seed: u64,
 }
 
@@ -59,8 +102,16 @@ impl Default for VoParams {
             ransac: RansacParams::default(),
             lm: LmParams::default(),
             error_model: ErrorModel::default(),
+            bias: BiasParams::default(),
             min_tracks: 300,
             keyframe_inlier_ratio: 0.3,
+            min_keyframe_features: 100,
+            predict_tracks: true,
+            velocity_frames: 5,
+            bias_min_inliers: 60,
+            gravity_frames: 30,
+            tilt_gain: 0.05,
+            tilt_deadband_rad: 0.5_f64.to_radians(),
             seed: 1,
         }
     }
@@ -75,6 +126,29 @@ pub struct StageMs {
     pub motion: f64,
 }
 
+/// Where a frame's pose came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseSource {
+    /// Measured from the tracks (or the first frame).
+    Vision,
+    /// Lost: orientation from the IMU, position from the constant velocity.
+    Inertial,
+    /// Lost, without an IMU: constant velocity.
+    ConstantVelocity,
+}
+
+impl PoseSource {
+    /// The name written in `frames.csv`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Vision => "vision",
+            Self::Inertial => "inertial",
+            Self::ConstantVelocity => "constant_velocity",
+        }
+    }
+}
+
 /// What happened at one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FrameStatus {
@@ -83,6 +157,8 @@ pub struct FrameStatus {
     pub correspondences: usize,
     pub inliers: usize,
     pub lost: bool,
+    pub source: PoseSource,
+    pub keyframe: bool,
 }
 
 /// Errors setting up the odometry.
@@ -96,11 +172,14 @@ pub enum PipelineError {
 
 /// The frame that tracks and motions are measured from.
 struct Keyframe {
+    t_ns: i64,
     pyramid: Pyramid,
     disparity: DisparityMap,
     world_from_rect: Isometry3<f64>,
     /// Features in the keyframe, and where each was last seen.
     points: Vec<(u64, Vector2<f64>)>,
+    /// Each feature's point in the keyframe's rectified camera, where its disparity is valid.
+    points_in_rect: Vec<Option<Vector3<f64>>>,
     last_seen: Vec<Vector2<f64>>,
 }
 
@@ -113,8 +192,21 @@ pub struct StereoOdometry {
     partners: Vec<(usize, Along, f32)>,
     body_from_rect: Isometry3<f64>,
     world_from_rect: Isometry3<f64>,
-    /// The previous frame's motion `cur_from_prev` (constant velocity).
-    last_motion: Isometry3<f64>,
+    inertial: Option<InertialAid>,
+    /// The previous frame's time and whether it was tracked from the keyframe.
+    previous: Option<(i64, bool)>,
+    /// `rect_prev_from_rect_cur` rotation of the last frame (constant rotation rate).
+    last_rotation_step: UnitQuaternion<f64>,
+    /// Poses (`world_from_rect`) of the last tracked frames, and the world velocity from them
+    /// (of the IMU with an accelerometer, else of the reference camera).
+    recent: VecDeque<(i64, Isometry3<f64>)>,
+    velocity_in_world_m_s: Vector3<f64>,
+    /// Gravity as the vision poses and the accelerometer see it (low-passed; it absorbs the
+    /// remaining tilt and the accelerometer bias, so dead reckoning uses it rather than -z).
+    gravity_seen: Option<Vector3<f64>>,
+    /// The last tracked frame: time, pose and IMU velocity (dead reckoning starts there).
+    anchor: Option<(i64, Isometry3<f64>, Vector3<f64>)>,
+    last_bias_commit_ns: Option<i64>,
     keyframe: Option<Keyframe>,
     next_id: u64,
     /// Keyframes taken so far.
@@ -127,7 +219,7 @@ pub struct StereoOdometry {
 
 impl StereoOdometry {
     /// Set up for the cameras `cameras` of `calib` (reference first), starting at
-    /// `world_from_body` (identity, or the ground truth's first pose).
+    /// `world_from_body` (identity, the gravity-aligned start, or the ground truth's first pose).
     ///
     /// # Errors
     /// A calibration that cannot be rectified, or fewer than two cameras.
@@ -190,7 +282,14 @@ impl StereoOdometry {
             partners,
             body_from_rect,
             world_from_rect: world_from_body * body_from_rect,
-            last_motion: Isometry3::identity(),
+            inertial: None,
+            previous: None,
+            last_rotation_step: UnitQuaternion::identity(),
+            recent: VecDeque::new(),
+            velocity_in_world_m_s: Vector3::zeros(),
+            anchor: None,
+            gravity_seen: None,
+            last_bias_commit_ns: None,
             keyframe: None,
             next_id: 0,
             keyframes: 0,
@@ -201,9 +300,253 @@ impl StereoOdometry {
         })
     }
 
+    /// Aid the odometry with an IMU or orientation sensor.
+    #[must_use]
+    pub fn with_inertial(mut self, aid: InertialAid) -> Self {
+        self.inertial = Some(aid);
+        self
+    }
+
     /// `body_from_rect` of the reference camera.
     pub fn body_from_rect(&self) -> Isometry3<f64> {
         self.body_from_rect
+    }
+
+    /// The gyro bias estimate (rad/s, IMU frame), when a gyro aids the odometry.
+    pub fn gyro_bias_rad_s(&self) -> Option<Vector3<f64>> {
+        self.inertial
+            .as_ref()
+            .and_then(InertialAid::gyro_bias_rad_s)
+    }
+
+    /// The inertial rotation `rect0_from_rect1` between two frame times, with the covariance of
+    /// a right perturbation in the rectified frame.
+    fn rect_rotation(&self, t0_ns: i64, t1_ns: i64) -> Option<BodyRotation> {
+        let r = self.inertial.as_ref()?.body_rotation(t0_ns, t1_ns).ok()?;
+        let q = self.body_from_rect.rotation;
+        let a = q.inverse().to_rotation_matrix().into_inner();
+        Some(BodyRotation {
+            body0_from_body1: q.inverse() * r.body0_from_body1 * q,
+            cov_rad2: a * r.cov_rad2 * a.transpose(),
+        })
+    }
+
+    fn project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
+        (p.z > 1e-6).then(|| {
+            let g = &self.geometry;
+            Vector2::new(g.focal_px * p.x / p.z + g.cx, g.focal_px * p.y / p.z + g.cy)
+        })
+    }
+
+    fn ray(&self, px: &Vector2<f64>) -> Vector3<f64> {
+        let g = &self.geometry;
+        Vector3::new((px.x - g.cx) / g.focal_px, (px.y - g.cy) / g.focal_px, 1.0)
+    }
+
+    /// Where each keyframe feature should appear in the current frame, as offsets from the
+    /// feature (the KLT guess): moved by the predicted motion from where it was last seen (the
+    /// previous frame was tracked) or from the keyframe (it was not).
+    fn guesses(
+        &self,
+        kf: &Keyframe,
+        world_from_prev: &Isometry3<f64>,
+        world_from_pred: &Isometry3<f64>,
+        prev_tracked: bool,
+    ) -> Vec<Vector2<f64>> {
+        if !self.params.predict_tracks {
+            return kf
+                .points
+                .iter()
+                .zip(&kf.last_seen)
+                .map(|(p, s)| s - p.1)
+                .collect();
+        }
+        let (from, from_pixels): (Isometry3<f64>, &[Vector2<f64>]) = if prev_tracked {
+            (*world_from_prev, &kf.last_seen)
+        } else {
+            (kf.world_from_rect, &[])
+        };
+        let pred_from_from = world_from_pred.inverse() * from;
+        let from_from_kf = from.inverse() * kf.world_from_rect;
+        kf.points
+            .iter()
+            .enumerate()
+            .map(|(i, (_, p))| {
+                let seen = from_pixels.get(i).copied().unwrap_or(*p);
+                let moved = match kf.points_in_rect[i] {
+                    Some(x_kf) => {
+                        let z = (from_from_kf * nalgebra::Point3::from(x_kf)).z;
+                        let x_from = self.ray(&seen) * z;
+                        self.project(&(pred_from_from * nalgebra::Point3::from(x_from)).coords)
+                    }
+                    None => self.project(&(pred_from_from.rotation * self.ray(&seen))),
+                };
+                moved.unwrap_or(seen) - p
+            })
+            .collect()
+    }
+
+    /// The world velocity at the last of the recent tracked frames. With an accelerometer, of
+    /// the IMU and IMU-consistent (Forster et al. eq. 33 between the first and last recent
+    /// frames: `p_k = p_j + v_j T + g T²/2 + R_j dp`, `v_k = v_j + g T + R_j dv`); else the mean
+    /// velocity of the reference camera over the recent frames.
+    fn measured_velocity(&self) -> Option<Vector3<f64>> {
+        let n = self.recent.len();
+        let first = n.saturating_sub(self.params.velocity_frames.max(1) + 1);
+        let (&(tj, wj), &(tk, wk)) = (self.recent.get(first)?, self.recent.back()?);
+        let span_s = (tk - tj) as f64 * 1e-9;
+        if span_s <= 0.0 {
+            return None;
+        }
+        let Some(aid) = self.inertial.as_ref().filter(|a| a.has_gyro()) else {
+            return Some((wk.translation.vector - wj.translation.vector) / span_s);
+        };
+        let pre = aid.preintegrated(tj, tk)?;
+        let rect_from_imu = self.body_from_rect.inverse() * aid.body_from_imu_pose();
+        let (imu_j, imu_k) = (wj * rect_from_imu, wk * rect_from_imu);
+        let g = self.gravity();
+        let vj = (imu_k.translation.vector
+            - imu_j.translation.vector
+            - g * (0.5 * span_s * span_s)
+            - imu_j.rotation * pre.delta_p_m)
+            / span_s;
+        Some(vj + g * span_s + imu_j.rotation * pre.delta_v_m_s)
+    }
+
+    /// Gravity in the world as the vision poses and the accelerometer see it over the recent
+    /// tracked frames `j < m < k`: eliminating the unknown velocity from Forster's position
+    /// equations `p_i = p_j + v_j T_i + g T_i²/2 + R_j dp_ji` (i = m, k) gives
+    /// `g = 2 (A_k / T_k - A_m / T_m) / (T_k - T_m)` with `A_i = p_i - p_j - R_j dp_ji`. A tilt
+    /// of the vision orientation turns this estimate away from the world's -z (and the
+    /// accelerometer bias, unknown, adds its `b_a / g` radians).
+    fn measured_gravity(&self) -> Option<Vector3<f64>> {
+        let aid = self.inertial.as_ref().filter(|a| a.has_gyro())?;
+        let n = self.recent.len();
+        if n < self.params.gravity_frames.max(4) + 1 {
+            return None;
+        }
+        let (tj, wj) = self.recent[0];
+        let (tm, wm) = self.recent[n / 2];
+        let (tk, wk) = self.recent[n - 1];
+        let rect_from_imu = self.body_from_rect.inverse() * aid.body_from_imu_pose();
+        let (imu_j, imu_m, imu_k) = (wj * rect_from_imu, wm * rect_from_imu, wk * rect_from_imu);
+        let (pm, pk) = (aid.preintegrated(tj, tm)?, aid.preintegrated(tj, tk)?);
+        let a = |imu_i: &Isometry3<f64>, dp: &Vector3<f64>| {
+            imu_i.translation.vector - imu_j.translation.vector - imu_j.rotation * dp
+        };
+        let (t_m, t_k) = (pm.dt_s, pk.dt_s);
+        if !(t_m > 0.0 && t_k > t_m) {
+            return None;
+        }
+        let g =
+            (a(&imu_k, &pk.delta_p_m) / t_k - a(&imu_m, &pm.delta_p_m) / t_m) * (2.0 / (t_k - t_m));
+        Some(g)
+    }
+
+    /// Turn the trajectory (about the current camera) by `tilt_gain` of the rotation that
+    /// takes the measured gravity onto the world's -z: a complementary filter that bounds the
+    /// roll and pitch drift of the vision rotations with the accelerometer. The keyframe, the
+    /// recent poses and the dead-reckoning anchor turn with it, so the motion stays continuous.
+    fn correct_tilt(&mut self) {
+        if self.params.tilt_gain <= 0.0 {
+            return;
+        }
+        let Some(g) = self.measured_gravity() else {
+            return;
+        };
+        let norm = crate::sim::imu::GRAVITY_M_S2;
+        if (g.norm() - norm).abs() > 0.05 * norm {
+            return;
+        }
+        self.gravity_seen = Some(match self.gravity_seen {
+            Some(seen) => seen + (g - seen) * GRAVITY_SMOOTHING,
+            None => g,
+        });
+        let Some(full) = UnitQuaternion::rotation_between(&g, &gravity_in_world()) else {
+            return;
+        };
+        let (angle, axis) = (full.angle(), full.scaled_axis());
+        if angle <= self.params.tilt_deadband_rad {
+            return;
+        }
+        let excess = (angle - self.params.tilt_deadband_rad) / angle;
+        let c = UnitQuaternion::from_scaled_axis(axis * (excess * self.params.tilt_gain));
+        let centre = self.world_from_rect.translation.vector;
+        let turn = |pose: &Isometry3<f64>| {
+            Isometry3::from_parts(
+                Translation3::from(centre + c * (pose.translation.vector - centre)),
+                UnitQuaternion::new_normalize((c * pose.rotation).into_inner()),
+            )
+        };
+        self.world_from_rect = turn(&self.world_from_rect);
+        if let Some(kf) = self.keyframe.as_mut() {
+            kf.world_from_rect = turn(&kf.world_from_rect);
+        }
+        for (_, pose) in self.recent.iter_mut() {
+            *pose = turn(pose);
+        }
+        self.velocity_in_world_m_s = c * self.velocity_in_world_m_s;
+        self.gravity_seen = self.gravity_seen.map(|g| c * g);
+    }
+
+    /// Gravity for dead reckoning: as seen, else the world's.
+    fn gravity(&self) -> Vector3<f64> {
+        self.gravity_seen.unwrap_or_else(gravity_in_world)
+    }
+
+    /// The position of the reference camera at `t_ns` dead-reckoned with the accelerometer from
+    /// the last tracked frame, given the camera's predicted rotation; `None` without an
+    /// accelerometer or samples.
+    fn dead_reckoned(
+        &self,
+        t_ns: i64,
+        world_from_rect_rotation: &UnitQuaternion<f64>,
+    ) -> Option<Vector3<f64>> {
+        let (ta, wa, va) = self.anchor?;
+        let aid = self.inertial.as_ref()?;
+        let pre = aid.preintegrated(ta, t_ns)?;
+        let rect_from_imu = self.body_from_rect.inverse() * aid.body_from_imu_pose();
+        let imu_a = wa * rect_from_imu;
+        let span_s = pre.dt_s;
+        let p_imu = imu_a.translation.vector
+            + va * span_s
+            + self.gravity() * (0.5 * span_s * span_s)
+            + imu_a.rotation * pre.delta_p_m;
+        // The camera sits at `-R_world_rect * rect_from_imu.t` from the IMU.
+        Some(p_imu - world_from_rect_rotation * rect_from_imu.translation.vector)
+    }
+
+    /// The predicted guesses, or the last-seen ones when a probe of a few features tracks
+    /// better with those (a poor motion prediction, e.g. jerky hand-held motion without an
+    /// IMU): both are tried on every `n / probe` -th feature and the one with more tracks wins
+    /// (ties to the prediction).
+    fn choose_guesses(
+        &self,
+        kf: &Keyframe,
+        next: &Pyramid,
+        predicted: Vec<Vector2<f64>>,
+    ) -> Vec<Vector2<f64>> {
+        let last: Vec<Vector2<f64>> = kf
+            .points
+            .iter()
+            .zip(&kf.last_seen)
+            .map(|(p, s)| s - p.1)
+            .collect();
+        if !self.params.predict_tracks || predicted == last {
+            return last;
+        }
+        let step = (kf.points.len() / PROBE_FEATURES).max(1);
+        let probe: Vec<usize> = (0..kf.points.len()).step_by(step).collect();
+        let points: Vec<(u64, Vector2<f64>)> = probe.iter().map(|&i| kf.points[i]).collect();
+        let score = |g: &[Vector2<f64>]| {
+            let sub: Vec<Vector2<f64>> = probe.iter().map(|&i| g[i]).collect();
+            track(&kf.pyramid, next, &points, Some(&sub), &self.params.klt).len()
+        };
+        if score(&last) > score(&predicted) {
+            last
+        } else {
+            predicted
+        }
     }
 
     /// Process one synchronised frame (images in the order of `cameras` given to `new`).
@@ -231,23 +574,43 @@ impl StereoOdometry {
             .map_err(|e| PipelineError::Setup(e.to_string()))?;
         let t2 = Instant::now();
         let pyramid = Pyramid::new(&rectified[0], self.params.klt.levels);
+
+        // The predicted pose: rotation from the IMU (or the last rotation step), position from
+        // the world velocity.
+        let world_from_prev = self.world_from_rect;
+        let (prev_t_ns, prev_tracked) = self.previous.unwrap_or((t_ns, true));
+        let inertial_step = self.rect_rotation(prev_t_ns, t_ns);
+        let rotation_step = inertial_step.map_or(self.last_rotation_step, |r| r.body0_from_body1);
+        let dt_s = (t_ns - prev_t_ns) as f64 * 1e-9;
+        let mut world_from_pred = Isometry3::from_parts(
+            Translation3::from(
+                world_from_prev.translation.vector + self.velocity_in_world_m_s * dt_s,
+            ),
+            world_from_prev.rotation * rotation_step,
+        );
+        // With an accelerometer, the position is dead-reckoned from the last tracked frame.
+        if let Some(p) = self.dead_reckoned(t_ns, &world_from_pred.rotation) {
+            world_from_pred.translation = Translation3::from(p);
+        }
+
         let mut status = FrameStatus {
             t_ns,
             tracks: 0,
             correspondences: 0,
             inliers: 0,
             lost: false,
+            source: PoseSource::Vision,
+            keyframe: false,
         };
         let mut t3 = Instant::now();
         let mut new_keyframe = self.keyframe.is_none();
         let mut seen = None;
         if let Some(kf) = &self.keyframe {
-            let guesses: Vec<Vector2<f64>> = kf
-                .points
-                .iter()
-                .zip(&kf.last_seen)
-                .map(|(p, s)| s - p.1)
-                .collect();
+            let guesses = self.choose_guesses(
+                kf,
+                &pyramid,
+                self.guesses(kf, &world_from_prev, &world_from_pred, prev_tracked),
+            );
             let tracks = track(
                 &kf.pyramid,
                 &pyramid,
@@ -285,8 +648,37 @@ impl StereoOdometry {
                 })
                 .collect();
             status.correspondences = pairs.len();
-            let previous = self.world_from_rect;
-            match ransac_rigid(&pairs, &self.params.ransac, &mut self.rng) {
+            // The inertial rotation keyframe -> frame as a prior on `cur_from_kf`: the inverse
+            // of `kf_from_cur = R Exp(e)` is `Exp(-e) Rᵀ = Rᵀ Exp(-R e)`.
+            let prior = self.rect_rotation(kf.t_ns, t_ns).map(|r| {
+                let m = r.body0_from_body1.to_rotation_matrix().into_inner();
+                RotationPrior {
+                    rotation: r.body0_from_body1.inverse(),
+                    cov_rad2: m * r.cov_rad2 * m.transpose(),
+                }
+            });
+            let three_point = ransac_rigid(&pairs, &self.params.ransac, &mut self.rng);
+            let fit = match &prior {
+                Some(p) => {
+                    let one_point = ransac_with_rotation(
+                        &pairs,
+                        &p.rotation,
+                        &self.params.ransac,
+                        &mut self.rng,
+                    );
+                    match (three_point, one_point) {
+                        (Ok(a), Ok(b)) => Ok(if b.inlier_count > a.inlier_count {
+                            b
+                        } else {
+                            a
+                        }),
+                        (Ok(a), Err(_)) => Ok(a),
+                        (Err(_), b) => b,
+                    }
+                }
+                None => three_point,
+            };
+            match fit {
                 Ok(fit) => {
                     let inliers: Vec<PointPair> = pairs
                         .iter()
@@ -294,32 +686,60 @@ impl StereoOdometry {
                         .filter(|(_, f)| **f)
                         .map(|(p, _)| *p)
                         .collect();
-                    let report = refine(&fit.b_from_a, &inliers, &self.params.lm);
+                    let report =
+                        refine_with_prior(&fit.b_from_a, &inliers, prior.as_ref(), &self.params.lm);
                     status.inliers = inliers.len();
                     self.world_from_rect = kf.world_from_rect * report.b_from_a.inverse();
+                    // The bias learns from the vision-only rotation: one pulled by the prior
+                    // would confirm the bias it was predicted with.
+                    let solid = inliers.len() >= self.params.bias_min_inliers;
+                    if let Some(aid) = self.inertial.as_mut().filter(|a| a.has_gyro() && solid) {
+                        let free =
+                            refine_with_prior(&fit.b_from_a, &inliers, None, &self.params.lm);
+                        let q = self.body_from_rect.rotation;
+                        let kf_from_cur = q * free.b_from_a.rotation.inverse() * q.inverse();
+                        aid.observe_vision(kf.t_ns, t_ns, &kf_from_cur);
+                    }
                 }
                 Err(_) => {
                     status.lost = true;
-                    self.world_from_rect = previous * self.last_motion.inverse();
+                    status.source = if inertial_step.is_some() {
+                        PoseSource::Inertial
+                    } else {
+                        PoseSource::ConstantVelocity
+                    };
+                    self.world_from_rect = world_from_pred;
                 }
             }
-            self.last_motion = self.world_from_rect.inverse() * previous;
             let enough = status.inliers as f64
                 >= self.params.keyframe_inlier_ratio * kf.points.len() as f64
                 && status.inliers * 2 >= self.params.min_tracks;
             new_keyframe = status.lost || !enough;
-            // Where each keyframe feature was seen now (the next frame's guess).
-            let mut last = kf.last_seen.clone();
-            for t in &tracks {
-                if let Some(k) = kf.points.iter().position(|p| p.0 == t.id) {
-                    last[k] = t.to;
+            if !status.lost {
+                // Where each keyframe feature was seen now (the next frame's guess).
+                let mut last = kf.last_seen.clone();
+                for t in &tracks {
+                    if let Some(k) = kf.points.iter().position(|p| p.0 == t.id) {
+                        last[k] = t.to;
+                    }
                 }
+                seen = Some(last);
             }
-            seen = Some(last);
         }
         let t4 = Instant::now();
-        if new_keyframe {
-            let features = good_features(pyramid.base(), &self.params.features, &[]);
+        let features = if new_keyframe {
+            good_features(pyramid.base(), &self.params.features, &[])
+        } else {
+            Vec::new()
+        };
+        // A blank frame keeps the old keyframe (unless there is none yet): it needs enough
+        // corners with a valid disparity (noise in open water makes corners, not matches).
+        let textured = features
+            .iter()
+            .filter(|f| disparity_at(&disparity, &f.pixel).is_some())
+            .count()
+            >= self.params.min_keyframe_features;
+        if new_keyframe && (textured || self.keyframe.is_none()) {
             let points: Vec<(u64, Vector2<f64>)> = features
                 .iter()
                 .map(|f| {
@@ -327,18 +747,65 @@ impl StereoOdometry {
                     (self.next_id, f.pixel)
                 })
                 .collect();
+            let points_in_rect = points
+                .iter()
+                .map(|(_, p)| {
+                    let d = disparity_at(&disparity, p)?;
+                    self.geometry.point(p.x, p.y, f64::from(d))
+                })
+                .collect();
             let last_seen = points.iter().map(|p| p.1).collect();
+            if let Some(aid) = self.inertial.as_mut() {
+                let elapsed = self
+                    .last_bias_commit_ns
+                    .map_or(0.0, |t| (t_ns - t) as f64 * 1e-9);
+                aid.commit_bias(elapsed);
+                self.last_bias_commit_ns = Some(t_ns);
+            }
             self.keyframe = Some(Keyframe {
+                t_ns,
                 pyramid,
                 disparity,
                 world_from_rect: self.world_from_rect,
                 points,
+                points_in_rect,
                 last_seen,
             });
             self.keyframes += 1;
+            status.keyframe = true;
         } else if let (Some(kf), Some(last)) = (self.keyframe.as_mut(), seen) {
             kf.last_seen = last;
         }
+        // Keep the rotation unit through long chains of products.
+        self.world_from_rect.rotation =
+            UnitQuaternion::new_normalize(self.world_from_rect.rotation.into_inner());
+        let tracked = !status.lost;
+        // The motion model for the next prediction.
+        if self.previous.is_some() {
+            self.last_rotation_step = UnitQuaternion::new_normalize(
+                (world_from_prev.rotation.inverse() * self.world_from_rect.rotation).into_inner(),
+            );
+        }
+        if tracked {
+            self.recent.push_back((t_ns, self.world_from_rect));
+            while self.recent.len()
+                > self.params.velocity_frames.max(self.params.gravity_frames) + 1
+            {
+                self.recent.pop_front();
+            }
+            self.correct_tilt();
+            if let Some(v) = self.measured_velocity() {
+                self.velocity_in_world_m_s = v;
+            }
+            self.anchor = self
+                .inertial
+                .as_ref()
+                .filter(|a| a.has_gyro())
+                .map(|_| (t_ns, self.world_from_rect, self.velocity_in_world_m_s));
+        } else {
+            self.recent.clear();
+        }
+        self.previous = Some((t_ns, tracked || status.keyframe));
         let t5 = Instant::now();
         self.stage_ms.rectify += (t1 - start).as_secs_f64() * 1e3;
         self.stage_ms.disparity += (t2 - t1).as_secs_f64() * 1e3;
@@ -385,6 +852,8 @@ pub struct AteSummary {
     pub ate_mean_m: f64,
     pub ate_max_m: f64,
     pub rpe_rmse_m: f64,
+    /// RPE rotation over 1 frame, RMSE (degrees).
+    pub rpe_rot_deg: f64,
     pub path_length_m: f64,
     pub ate_percent_of_path: f64,
 }
@@ -429,6 +898,7 @@ pub fn ate_se3(truth: &[StampedPose], estimate: &[StampedPose]) -> Option<AteSum
         ate_mean_m: e.ate.mean,
         ate_max_m: e.ate.max,
         rpe_rmse_m: e.rpe.translation.rmse,
+        rpe_rot_deg: e.rpe.rotation_deg.rmse,
         path_length_m: path,
         ate_percent_of_path: if path > 0.0 {
             100.0 * e.ate.rmse / path

@@ -77,3 +77,66 @@ fn a_missing_recording_is_bad_input() {
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
     assert!(err.contains("nope"), "{err}");
 }
+
+/// Issue 5's check in small: a blank stretch with a knock inside it. The IMU carries the
+/// orientation and the dead-reckoned position through it, tracking resumes from the keyframe
+/// before the gap, and every frame has a pose; without the IMU the trajectory is worse.
+#[test]
+fn the_imu_carries_the_trajectory_through_blank_water_and_a_knock() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    let o = reefmap(&[
+        "simulate",
+        "--out",
+        dive.to_str().unwrap(),
+        "--seconds",
+        "5",
+        "--fps",
+        "15",
+        "--seed",
+        "6",
+        "--blackout",
+        "2:1.5",
+        "--jolt",
+        "2.75",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let run = |extra: &[&str], name: &str| -> Value {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "process",
+            dive.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let o = reefmap(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+        eprintln!("{name}: {v}");
+        let traj = reefmap::io::tum::read_tum(&out.join("trajectory.tum")).unwrap();
+        assert_eq!(traj.len(), 75, "a pose for every frame");
+        v
+    };
+    let imu = run(&[], "imu");
+    let vision = run(&["--no-imu"], "vision");
+    assert_eq!(imu["inertial"], "gyro_accel");
+    assert_eq!(vision["inertial"], "none");
+    // The 1.5 s blackout at 15 fps: 22 or 23 frames.
+    let lost = imu["tracking_lost_frames"].as_u64().unwrap();
+    assert!((20..=26).contains(&lost), "{lost} lost frames");
+    let (a, b) = (
+        imu["ate_percent_of_path"].as_f64().unwrap(),
+        vision["ate_percent_of_path"].as_f64().unwrap(),
+    );
+    assert!(a <= 2.0, "ATE with the IMU {a} % of path");
+    assert!(a * 1.5 <= b, "with the IMU {a} %, without {b} %");
+    let (ra, rb) = (
+        imu["rpe_rot_deg"].as_f64().unwrap(),
+        vision["rpe_rot_deg"].as_f64().unwrap(),
+    );
+    assert!(ra < rb, "RPE rotation with the IMU {ra} deg, without {rb} deg");
+    assert!(imu["gyro_bias_rad_s"].is_array());
+}

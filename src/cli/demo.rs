@@ -48,6 +48,7 @@ impl Args {
             calib: None,
             mode: None,
             max_disp: 63,
+            no_imu: false,
             gt: None,
             // The table below replaces process's own lines.
             quiet: true,

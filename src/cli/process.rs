@@ -12,7 +12,8 @@ use nalgebra::Isometry3;
 use serde::Serialize;
 
 use super::{bad_argument, bad_input};
-use crate::io::euroc::{ReadOptions, read_euroc};
+use crate::imu::{BiasParams, InertialAid, InertialData};
+use crate::io::euroc::{EurocRecording, ReadOptions, read_euroc};
 use crate::io::tum::{StampedPose, read_tum, write_tum};
 use crate::pipeline::{AteSummary, StageMs, StereoOdometry, VoParams, ate_se3};
 use crate::rig::Calibration;
@@ -35,6 +36,9 @@ pub struct Args {
     /// Largest disparity searched (rectified pixels).
     #[arg(long, default_value_t = 63)]
     pub max_disp: u32,
+    /// Vision only: no gyro, accelerometer or orientation sensor (the baseline).
+    #[arg(long)]
+    pub no_imu: bool,
     /// Ground truth (TUM) to score against, when the recording carries none.
     #[arg(long)]
     pub gt: Option<PathBuf>,
@@ -55,6 +59,10 @@ struct Summary {
     mode: Mode,
     keyframes: usize,
     tracking_lost_frames: usize,
+    /// Which inertial sensor aided the run: `gyro_accel`, `orientation` or `none`.
+    inertial: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gyro_bias_rad_s: Option<[f64; 3]>,
     stage_ms: StageMs,
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     ate: Option<AteSummary>,
@@ -108,13 +116,25 @@ impl Args {
         if frames.is_empty() {
             return Err(bad_input(&self.input, "no synchronised camera frames"));
         }
-        // Start at the ground truth's pose when there is one, so the outputs share its frame.
+        let aid = if self.no_imu {
+            None
+        } else {
+            inertial_aid(&rec, &calib)
+        };
+        // Start at the ground truth's pose when there is one, so the outputs share its frame;
+        // else gravity-aligned (z up) when an accelerometer or orientation sensor tells where up
+        // is; else at the identity.
         let start = truth
             .as_ref()
             .and_then(|t| {
                 t.iter()
                     .min_by_key(|p| (p.t_ns - frames[0].t_ns).abs())
                     .map(|p| p.world_from_frame)
+            })
+            .or_else(|| {
+                aid.as_ref()
+                    .and_then(|a| a.gravity_aligned_start(frames[0].t_ns, 200_000_000))
+                    .map(|q| Isometry3::from_parts(nalgebra::Translation3::identity(), q))
             })
             .unwrap_or_else(Isometry3::identity);
         if self.max_disp == 0 {
@@ -124,6 +144,14 @@ impl Args {
         params.disparity.num_disparities = self.max_disp + 1;
         let mut vo = StereoOdometry::new(&calib, &cameras, start, params)
             .map_err(|e| bad_input(self.calib.as_ref().unwrap_or(&self.input), e))?;
+        let inertial = match &aid {
+            None => "none",
+            Some(a) if a.has_gyro() => "gyro_accel",
+            Some(_) => "orientation",
+        };
+        if let Some(a) = aid {
+            vo = vo.with_inertial(a);
+        }
         std::fs::create_dir_all(&self.out).map_err(|e| bad_input(&self.out, e))?;
         let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
         let bar = if show {
@@ -153,16 +181,21 @@ impl Args {
         write_tum(&self.out.join("trajectory.tum"), &vo.body_poses)?;
         write_tum(&self.out.join("trajectory_cam0.tum"), &cam0)?;
         crate::io::atomic::write_atomic(&self.out.join("frames.csv"), |w| {
-            writeln!(w, "t_ns,tracks,correspondences,inliers,lost")?;
+            writeln!(
+                w,
+                "t_ns,tracks,correspondences,inliers,lost,source,keyframe"
+            )?;
             for s in &vo.statuses {
                 writeln!(
                     w,
-                    "{},{},{},{},{}",
+                    "{},{},{},{},{},{},{}",
                     s.t_ns,
                     s.tracks,
                     s.correspondences,
                     s.inliers,
-                    u8::from(s.lost)
+                    u8::from(s.lost),
+                    s.source.as_str(),
+                    u8::from(s.keyframe)
                 )?;
             }
             Ok(())
@@ -178,6 +211,8 @@ impl Args {
             mode,
             keyframes: vo.keyframes,
             tracking_lost_frames: vo.statuses.iter().filter(|s| s.lost).count(),
+            inertial,
+            gyro_bias_rad_s: vo.gyro_bias_rad_s().map(|b| [b.x, b.y, b.z]),
             stage_ms: vo.stage_ms,
             ate: truth.as_ref().and_then(|t| ate_se3(t, &vo.body_poses)),
         };
@@ -199,4 +234,32 @@ impl Args {
         }
         Ok(())
     }
+}
+
+/// The inertial aid from the recording's `imu0` (gyro + accelerometer) or else `orient0`, with
+/// the calibration's IMU entry (or the stream's own `sensor.yaml`); `None` without either.
+fn inertial_aid(rec: &EurocRecording, calib: &Calibration) -> Option<InertialAid> {
+    if let Some(imu) = rec.imu.as_ref().filter(|s| s.samples.len() > 1) {
+        let c = calib
+            .imu
+            .clone()
+            .filter(|c| c.kind == crate::rig::ImuKind::GyroAccel)
+            .or_else(|| imu.calibration.clone())?;
+        return Some(InertialAid::new(
+            InertialData::Gyro(imu.samples.clone()),
+            c,
+            BiasParams::default(),
+        ));
+    }
+    let orient = rec.orientation.as_ref().filter(|s| s.samples.len() > 1)?;
+    let c = calib
+        .imu
+        .clone()
+        .filter(|c| c.kind == crate::rig::ImuKind::Orientation)
+        .or_else(|| orient.calibration.clone())?;
+    Some(InertialAid::new(
+        InertialData::Orientation(orient.samples.clone()),
+        c,
+        BiasParams::default(),
+    ))
 }

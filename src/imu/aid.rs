@@ -64,6 +64,33 @@ impl InertialAid {
         self.calib.body_from_imu.rotation
     }
 
+    /// The IMU's pose in the body frame.
+    pub fn body_from_imu_pose(&self) -> nalgebra::Isometry3<f64> {
+        self.calib.body_from_imu
+    }
+
+    /// The gyro + accelerometer preintegration between two camera times with the current gyro
+    /// bias (accelerometer bias zero); `None` for an orientation sensor or uncovered times.
+    pub fn preintegrated(&self, t0_ns: i64, t1_ns: i64) -> Option<super::Preintegrated> {
+        let InertialData::Gyro(samples) = &self.data else {
+            return None;
+        };
+        let bias = ImuBias {
+            gyro_rad_s: self.bias.bias_rad_s(),
+            ..ImuBias::default()
+        };
+        preintegrate(
+            samples,
+            t0_ns,
+            t1_ns,
+            self.calib.time_offset_ns,
+            &bias,
+            self.calib.noise.gyro_noise_density_rad_s_sqrt_hz,
+            self.max_gap_ns,
+        )
+        .ok()
+    }
+
     /// Whether the aid has a gyro (and so a bias to estimate).
     pub fn has_gyro(&self) -> bool {
         matches!(self.data, InertialData::Gyro(_))
@@ -93,7 +120,7 @@ impl InertialAid {
                 let j = p.rotation_by_gyro_bias;
                 (
                     p.imu0_from_imu1,
-                    p.rotation_cov_rad2 + j * self.bias.covariance() * j.transpose(),
+                    p.rotation_cov_rad2 + j * self.bias.prior_covariance() * j.transpose(),
                 )
             }
             InertialData::Orientation(samples) => {

@@ -29,6 +29,10 @@ pub struct BiasParams {
     pub prior_sigma_rad_s: f64,
     /// Fraction of the information that fades per second (the bias wanders).
     pub forget_per_s: f64,
+    /// Floor of the bias standard deviation a rotation prior is weighted with (rad/s): the
+    /// vision rotations the bias is learnt from carry small systematic errors, and a prior
+    /// trusted beyond them would pull the trajectory with them.
+    pub prior_floor_rad_s: f64,
 }
 
 impl Default for BiasParams {
@@ -37,6 +41,7 @@ impl Default for BiasParams {
             sigma_vision_rad: 1.5e-3,
             prior_sigma_rad_s: 0.05,
             forget_per_s: 0.01,
+            prior_floor_rad_s: 3e-3,
         }
     }
 }
@@ -125,6 +130,15 @@ impl GyroBiasEstimator {
     pub fn bias_rad_s(&self) -> Vector3<f64> {
         let (h, g) = self.total();
         h.cholesky().map_or_else(Vector3::zeros, |c| c.solve(&g))
+    }
+
+    /// The covariance a rotation prior is weighted with: the estimate's, at least the floor.
+    pub fn prior_covariance(&self) -> Matrix3<f64> {
+        let c = self.covariance();
+        let floor = self.params.prior_floor_rad_s.powi(2);
+        let eig = c.symmetric_eigen();
+        let d = eig.eigenvalues.map(|v| v.max(floor));
+        eig.eigenvectors * Matrix3::from_diagonal(&d) * eig.eigenvectors.transpose()
     }
 
     /// Covariance of the estimate (rad²/s²).
