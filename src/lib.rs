@@ -14,6 +14,7 @@ pub mod cli;
 pub mod eval;
 pub mod geometry;
 pub mod io;
+pub mod map;
 pub mod pipeline;
 pub mod rig;
 pub mod sim;
