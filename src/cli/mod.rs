@@ -7,6 +7,7 @@
 pub mod demo;
 pub mod eval;
 pub mod inspect;
+pub mod mesh;
 pub mod process;
 pub mod simulate;
 pub mod stereo;
@@ -40,6 +41,8 @@ pub enum Command {
     Inspect(inspect::Args),
     /// ATE and RPE of a trajectory against ground truth (TUM, EuRoC csv or KITTI), as evo.
     Eval(eval::Args),
+    /// A mesh or point cloud from a saved octree (`map.octree`) at a chosen level.
+    Mesh(mesh::Args),
 }
 
 /// An error caused by the user's input: exit code 2, one line naming the file and the problem.
@@ -92,6 +95,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Process(args) => args.run(),
         Command::Demo(args) => args.run(),
         Command::Eval(args) => args.run(),
+        Command::Mesh(args) => args.run(),
     }
 }
 

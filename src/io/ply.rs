@@ -1,5 +1,5 @@
-//! Binary little-endian PLY writer for triangle meshes and point clouds (MeshLab, CloudCompare
-//! and Open3D read it).
+//! Binary little-endian PLY writers and readers for triangle meshes and point clouds, with
+//! optional normals and colours (MeshLab, CloudCompare and Open3D read them).
 
 use std::io::{self, Write};
 use std::path::Path;
