@@ -102,7 +102,7 @@ fn write_ply(
                 triangles.len()
             )?;
         }
-        write!(w, "end_header\n")?;
+        writeln!(w, "end_header")?;
         for (i, v) in vertices.iter().enumerate() {
             for c in v.iter() {
                 w.write_all(&c.to_le_bytes())?;
@@ -205,10 +205,11 @@ fn layout(bytes: &[u8]) -> io::Result<Layout> {
                     _ => {}
                 }
             }
-            ["property", "list", count, index, _] if element == "face" => {
-                if scalar_size(count) != Some(1) || scalar_size(index) != Some(4) {
-                    return Err(bad("face lists must be uchar counts of int indices"));
-                }
+            ["property", "list", count, index, _]
+                if element == "face"
+                    && (scalar_size(count) != Some(1) || scalar_size(index) != Some(4)) =>
+            {
+                return Err(bad("face lists must be uchar counts of int indices"));
             }
             ["property", kind, name] if element == "vertex" => {
                 let size = scalar_size(kind).ok_or_else(|| bad("unknown property type"))?;

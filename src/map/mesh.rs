@@ -19,14 +19,13 @@
 //! vertex. A closed, fully sampled surface gives a closed mesh; the borders of a patch stay
 //! open.
 
-use std::collections::HashMap;
 use std::path::Path;
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::MapError;
-use super::octree::{CloudPoint, Octree};
+use super::octree::{CellMap, CloudPoint, Octree};
 use crate::io::{obj::write_mesh_obj, ply::write_mesh_ply_with_normals};
 
 /// Mesh extraction settings.
@@ -104,7 +103,7 @@ fn add(k: Key, d: [i64; 3]) -> Key {
 /// Points binned by lattice cell `floor(p / s)`.
 struct Field<'a> {
     cloud: &'a [CloudPoint],
-    bins: HashMap<Key, Vec<u32>>,
+    bins: CellMap<Key, Vec<u32>>,
     s: f64,
     r: f64,
 }
@@ -139,8 +138,8 @@ impl Field<'_> {
                         ws += w;
                         sdf += w * np.dot(&(q - p));
                         n += w * np;
-                        for k in 0..3 {
-                            c[k] += w * f64::from(pt.color[k]);
+                        for (ck, pk) in c.iter_mut().zip(pt.color) {
+                            *ck += w * f64::from(pk);
                         }
                     }
                 }
@@ -175,7 +174,7 @@ pub fn mesh_from_cloud(
         });
     }
     let s = voxel_m;
-    let mut bins: HashMap<Key, Vec<u32>> = HashMap::new();
+    let mut bins: CellMap<Key, Vec<u32>> = CellMap::default();
     for (i, p) in cloud.iter().enumerate() {
         let p = p.p_in_world.cast::<f64>();
         if !p.iter().all(|v| v.is_finite()) {
@@ -207,7 +206,7 @@ pub fn mesh_from_cloud(
         .par_iter()
         .map(|k| field.blend(&at(k)).map(|b| b.sdf))
         .collect();
-    let sdf: HashMap<Key, f64> = samples
+    let sdf: CellMap<Key, f64> = samples
         .iter()
         .zip(&values)
         .filter_map(|(k, v)| v.map(|v| (*k, v)))
@@ -259,7 +258,7 @@ pub fn mesh_from_cloud(
             (n > 0).then(|| sum / f64::from(n))
         })
         .collect();
-    let mut index: HashMap<Key, u32> = HashMap::new();
+    let mut index: CellMap<Key, u32> = CellMap::default();
     let mut positions: Vec<Vector3<f64>> = Vec::new();
     for (k, v) in samples.iter().zip(&cube_vertices) {
         if let Some(v) = v {

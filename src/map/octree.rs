@@ -257,7 +257,14 @@ impl Hasher for KeyHasher {
     fn write_u64(&mut self, x: u64) {
         self.0 = (self.0.rotate_left(5) ^ x).wrapping_mul(0x517c_c1b7_2722_0a95);
     }
+
+    fn write_i64(&mut self, x: i64) {
+        self.write_u64(x as u64);
+    }
 }
+
+/// A hash map keyed by cell keys or coordinates, hashed with [`KeyHasher`].
+pub type CellMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
 
 type LeafMap = HashMap<u64, Leaf, BuildHasherDefault<KeyHasher>>;
 
@@ -432,8 +439,8 @@ impl Octree {
                 info[(1, 2)],
                 info[(2, 2)],
             ];
-            for k in 0..6 {
-                leaf.info[k] += a[k];
+            for (acc, v) in leaf.info.iter_mut().zip(a) {
+                *acc += v;
             }
             for k in 0..3 {
                 leaf.info_p[k] += b[k];
