@@ -15,6 +15,7 @@ pub mod eval;
 pub mod geometry;
 pub mod imu;
 pub mod io;
+pub mod map;
 pub mod pipeline;
 pub mod rig;
 pub mod sim;
