@@ -38,6 +38,7 @@ use crate::geometry::lm::{LmParams, PointPair, RotationPrior, refine_with_prior}
 use crate::geometry::ransac::{RansacParams, ransac_rigid, ransac_with_rotation};
 use crate::imu::{BiasParams, BodyRotation, InertialAid};
 use crate::io::tum::StampedPose;
+use crate::map::MapPoint;
 use crate::rig::Calibration;
 use crate::rig::calib::PairOrientation;
 use crate::stereo::disparity::{Along, DisparityParams, Partner};
@@ -208,6 +209,8 @@ pub struct StereoOdometry {
     anchor: Option<(i64, Isometry3<f64>, Vector3<f64>)>,
     last_bias_commit_ns: Option<i64>,
     keyframe: Option<Keyframe>,
+    /// The last frame's disparity and rectified reference image (for the map).
+    last_frame: Option<(DisparityMap, GrayImage)>,
     next_id: u64,
     /// Keyframes taken so far.
     pub keyframes: usize,
@@ -291,6 +294,7 @@ impl StereoOdometry {
             gravity_seen: None,
             last_bias_commit_ns: None,
             keyframe: None,
+            last_frame: None,
             next_id: 0,
             keyframes: 0,
             rect,
@@ -516,6 +520,37 @@ impl StereoOdometry {
         Some(p_imu - world_from_rect_rotation * rect_from_imu.translation.vector)
     }
 
+    /// The last frame's points in the world (every `step`-th pixel with a valid disparity and a
+    /// depth standard deviation below `max_sigma_z_m`), with their covariances and intensities,
+    /// for the map; empty before the first frame.
+    pub fn frame_points(&self, step: usize, max_sigma_z_m: f64) -> Vec<MapPoint> {
+        let Some((disparity, image)) = &self.last_frame else {
+            return Vec::new();
+        };
+        let max_var = max_sigma_z_m * max_sigma_z_m;
+        self.geometry
+            .points(disparity, &self.params.error_model, step)
+            .into_iter()
+            .filter(|p| p.cov_in_rect[(2, 2)] <= max_var)
+            .map(|p| {
+                let v = image
+                    .get_pixel_checked(p.pixel.x as u32, p.pixel.y as u32)
+                    .map_or(0, |px| px.0[0]);
+                MapPoint::from_rect(
+                    &self.world_from_rect,
+                    &p.p_in_rect,
+                    &p.cov_in_rect,
+                    [v, v, v],
+                )
+            })
+            .collect()
+    }
+
+    /// The reference camera's position (the eye of the last frame's points).
+    pub fn eye_in_world(&self) -> Vector3<f64> {
+        self.world_from_rect.translation.vector
+    }
+
     /// The predicted guesses, or the last-seen ones when a probe of a few features tracks
     /// better with those (a poor motion prediction, e.g. jerky hand-held motion without an
     /// IMU): both are tried on every `n / probe` -th feature and the one with more tracks wins
@@ -727,6 +762,7 @@ impl StereoOdometry {
             }
         }
         let t4 = Instant::now();
+        self.last_frame = Some((disparity.clone(), rectified[0].clone()));
         let features = if new_keyframe {
             good_features(pyramid.base(), &self.params.features, &[])
         } else {

@@ -45,9 +45,19 @@ fn simulated_trinocular_dive_is_tracked() {
         "ate_rmse_m",
         "path_length_m",
         "ate_percent_of_path",
+        "rpe_rot_deg",
+        "points",
+        "octree_nodes",
+        "mesh_triangles",
+        "surface_error_mean_m",
     ] {
         assert!(v.get(key).is_some(), "summary without {key}");
     }
+    assert!(v["points"].as_u64().unwrap() > 1000);
+    assert!(v["mesh_triangles"].as_u64().unwrap() > 1000);
+    // The map lies on the true seabed (loosely: fish and mismatches still reach the cloud).
+    let surface = v["surface_error_mean_m"].as_f64().unwrap();
+    assert!(surface < 0.1, "cloud {surface} m from the true surface on average");
     let percent = v["ate_percent_of_path"].as_f64().unwrap();
     assert!(percent < 3.0, "ATE {percent} % of path");
     for file in [
@@ -55,6 +65,9 @@ fn simulated_trinocular_dive_is_tracked() {
         "trajectory_cam0.tum",
         "frames.csv",
         "summary.json",
+        "cloud.ply",
+        "mesh.ply",
+        "map.octree",
     ] {
         assert!(out.join(file).exists(), "no {file}");
     }
@@ -137,6 +150,9 @@ fn the_imu_carries_the_trajectory_through_blank_water_and_a_knock() {
         imu["rpe_rot_deg"].as_f64().unwrap(),
         vision["rpe_rot_deg"].as_f64().unwrap(),
     );
-    assert!(ra < rb, "RPE rotation with the IMU {ra} deg, without {rb} deg");
+    assert!(
+        ra < rb,
+        "RPE rotation with the IMU {ra} deg, without {rb} deg"
+    );
     assert!(imu["gyro_bias_rad_s"].is_array());
 }

@@ -14,10 +14,17 @@ use serde::Serialize;
 use super::{bad_argument, bad_input};
 use crate::imu::{BiasParams, InertialAid, InertialData};
 use crate::io::euroc::{EurocRecording, ReadOptions, read_euroc};
+use crate::io::ply::{read_mesh_ply, write_cloud_ply};
 use crate::io::tum::{StampedPose, read_tum, write_tum};
+use crate::map::{MeshParams, Octree, OctreeParams, PruneParams, extract_mesh, surface_error};
 use crate::pipeline::{AteSummary, StageMs, StereoOdometry, VoParams, ate_se3};
 use crate::rig::Calibration;
 use crate::rig::rigfile::Mode;
+
+/// Every this many rectified pixels (rows and columns) a frame adds a point to the map.
+const MAP_STEP_PX: usize = 4;
+/// Points with a larger depth standard deviation stay out of the map (m).
+const MAP_MAX_SIGMA_Z_M: f64 = 0.025;
 
 /// Process a recording into a trajectory.
 #[derive(Debug, clap::Args)]
@@ -63,9 +70,40 @@ struct Summary {
     inertial: &'static str,
     #[serde(skip_serializing_if = "Option::is_none")]
     gyro_bias_rad_s: Option<[f64; 3]>,
-    stage_ms: StageMs,
+    /// Fused points in `cloud.ply`, leaves of `map.octree`, triangles of `mesh.ply`.
+    points: usize,
+    octree_nodes: usize,
+    mesh_triangles: usize,
+    peak_rss_mb: Option<f64>,
+    stage_ms: ProcessMs,
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     ate: Option<AteSummary>,
+    /// Mean distance of `cloud.ply` to `truth/seabed.ply` (m), and of `mesh.ply`'s vertices.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    surface_error_mean_m: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    surface_error_p95_m: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    mesh_surface_error_mean_m: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    mesh_surface_error_p95_m: Option<f64>,
+}
+
+/// Stage times (ms): the odometry's, and the map's.
+#[derive(Debug, Serialize)]
+struct ProcessMs {
+    #[serde(flatten)]
+    odometry: StageMs,
+    map: f64,
+    mesh: f64,
+}
+
+/// Peak resident memory of this process (MiB), from `/proc/self/status` where there is one.
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
 }
 
 impl Args {
@@ -153,6 +191,11 @@ impl Args {
             vo = vo.with_inertial(a);
         }
         std::fs::create_dir_all(&self.out).map_err(|e| bad_input(&self.out, e))?;
+        let mut octree = Octree::new(OctreeParams {
+            center_m: start.translation.vector.into(),
+            ..OctreeParams::default()
+        })?;
+        let mut map_ms = 0.0;
         let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
         let bar = if show {
             indicatif::ProgressBar::new(frames.len() as u64)
@@ -165,7 +208,15 @@ impl Args {
                 .iter()
                 .map(|&i| frame.images[i].to_luma8())
                 .collect();
-            vo.push(f.t_ns, &images)?;
+            let status = vo.push(f.t_ns, &images)?;
+            let t_map = Instant::now();
+            if !status.lost {
+                octree.insert(
+                    &vo.frame_points(MAP_STEP_PX, MAP_MAX_SIGMA_Z_M),
+                    vo.eye_in_world(),
+                );
+            }
+            map_ms += t_map.elapsed().as_secs_f64() * 1e3;
             bar.inc(1);
         }
         bar.finish_and_clear();
@@ -200,6 +251,48 @@ impl Args {
             }
             Ok(())
         })?;
+        // The map: prune, the fused cloud at the finest level, the mesh one level coarser.
+        let t_map = Instant::now();
+        // Leaves seen in fewer than three frames are mismatches, marine snow or passing fish.
+        octree.prune(&PruneParams {
+            min_count: 3,
+            ..PruneParams::default()
+        });
+        let cloud = octree.points_at_level(octree.finest_level())?;
+        let positions: Vec<nalgebra::Vector3<f32>> = cloud.iter().map(|p| p.p_in_world).collect();
+        let normals: Vec<nalgebra::Vector3<f32>> = cloud.iter().map(|p| p.normal).collect();
+        let colors: Vec<[u8; 3]> = cloud.iter().map(|p| p.color).collect();
+        write_cloud_ply(
+            &self.out.join("cloud.ply"),
+            &positions,
+            Some(&normals),
+            Some(&colors),
+        )?;
+        octree.save(&self.out.join("map.octree"))?;
+        map_ms += t_map.elapsed().as_secs_f64() * 1e3;
+        let t_mesh = Instant::now();
+        let mesh = extract_mesh(
+            &octree,
+            octree.finest_level().saturating_sub(1),
+            &MeshParams::default(),
+        )?;
+        mesh.write_ply(&self.out.join("mesh.ply"))?;
+        let mesh_ms = t_mesh.elapsed().as_secs_f64() * 1e3;
+        // Against the simulator's true surface, when the input has one (the world frames agree:
+        // the odometry starts at the ground truth's pose).
+        let seabed = rec.root.join("..").join("truth").join("seabed.ply");
+        let (cloud_error, mesh_error) = if truth.is_some() && seabed.exists() {
+            let truth_mesh = read_mesh_ply(&seabed).map_err(|e| bad_input(&seabed, e))?;
+            let as_f64 = |v: &[nalgebra::Vector3<f32>]| -> Vec<nalgebra::Vector3<f64>> {
+                v.iter().map(|p| p.cast::<f64>()).collect()
+            };
+            (
+                surface_error(&as_f64(&positions), &truth_mesh).ok(),
+                surface_error(&as_f64(&mesh.vertices), &truth_mesh).ok(),
+            )
+        } else {
+            (None, None)
+        };
         let wall_s = wall.elapsed().as_secs_f64();
         let n = vo.body_poses.len();
         let duration_s = (frames[frames.len() - 1].t_ns - frames[0].t_ns) as f64 * 1e-9;
@@ -213,8 +306,20 @@ impl Args {
             tracking_lost_frames: vo.statuses.iter().filter(|s| s.lost).count(),
             inertial,
             gyro_bias_rad_s: vo.gyro_bias_rad_s().map(|b| [b.x, b.y, b.z]),
-            stage_ms: vo.stage_ms,
+            points: cloud.len(),
+            octree_nodes: octree.len(),
+            mesh_triangles: mesh.triangles.len(),
+            peak_rss_mb: peak_rss_mb(),
+            stage_ms: ProcessMs {
+                odometry: vo.stage_ms,
+                map: map_ms,
+                mesh: mesh_ms,
+            },
             ate: truth.as_ref().and_then(|t| ate_se3(t, &vo.body_poses)),
+            surface_error_mean_m: cloud_error.map(|e| e.mean_m),
+            surface_error_p95_m: cloud_error.map(|e| e.p95_m),
+            mesh_surface_error_mean_m: mesh_error.map(|e| e.mean_m),
+            mesh_surface_error_p95_m: mesh_error.map(|e| e.p95_m),
         };
         let text = serde_json::to_string_pretty(&summary)?;
         crate::io::atomic::write_bytes_atomic(&self.out.join("summary.json"), text.as_bytes())?;
