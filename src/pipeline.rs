@@ -554,7 +554,7 @@ impl StereoOdometry {
     /// The predicted guesses, or the last-seen ones when a probe of a few features tracks
     /// better with those (a poor motion prediction, e.g. jerky hand-held motion without an
     /// IMU): both are tried on every `n / probe` -th feature and the one with more tracks wins
-    /// (ties to the prediction).
+    /// (ties to an inertial prediction; a constant-velocity one must win outright).
     fn choose_guesses(
         &self,
         kf: &Keyframe,
@@ -577,11 +577,16 @@ impl StereoOdometry {
             let sub: Vec<Vector2<f64>> = probe.iter().map(|&i| g[i]).collect();
             track(&kf.pyramid, next, &points, Some(&sub), &self.params.klt).len()
         };
-        if score(&last) > score(&predicted) {
-            last
+        let (from_last, from_predicted) = (score(&last), score(&predicted));
+        // The inertial prediction is trusted on ties; the constant-velocity one (no IMU) only
+        // when it tracks more (it misleads on jerky hand-held motion, and helps where the
+        // image moves far between frames, as when driving).
+        let wins = if self.inertial.is_some() {
+            from_predicted >= from_last
         } else {
-            predicted
-        }
+            from_predicted > from_last
+        };
+        if wins { predicted } else { last }
     }
 
     /// Process one synchronised frame (images in the order of `cameras` given to `new`).
