@@ -16,13 +16,17 @@ use crate::imu::{BiasParams, InertialAid, InertialData};
 use crate::io::euroc::{EurocRecording, ReadOptions, read_euroc};
 use crate::io::ply::{read_mesh_ply, write_cloud_ply};
 use crate::io::tum::{StampedPose, read_tum, write_tum};
-use crate::map::{MeshParams, Octree, OctreeParams, PruneParams, extract_mesh, surface_error};
+use crate::map::{
+    MapPoint, MeshParams, Octree, OctreeParams, PruneParams, extract_mesh, surface_error,
+};
 use crate::pipeline::{AteSummary, StageMs, StereoOdometry, VoParams, ate_se3};
 use crate::rig::Calibration;
 use crate::rig::rigfile::Mode;
 
 /// Every this many rectified pixels (rows and columns) a frame adds a point to the map.
 const MAP_STEP_PX: usize = 4;
+/// Every this many map points of a frame casts a free-space ray.
+const CARVE_EVERY: usize = 8;
 /// Points with a larger depth standard deviation stay out of the map (m).
 const MAP_MAX_SIGMA_Z_M: f64 = 0.025;
 
@@ -191,34 +195,86 @@ impl Args {
             vo = vo.with_inertial(a);
         }
         std::fs::create_dir_all(&self.out).map_err(|e| bad_input(&self.out, e))?;
-        let mut octree = Octree::new(OctreeParams {
+        let octree = Octree::new(OctreeParams {
             center_m: start.translation.vector.into(),
             ..OctreeParams::default()
         })?;
-        let mut map_ms = 0.0;
         let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
         let bar = if show {
             indicatif::ProgressBar::new(frames.len() as u64)
         } else {
             indicatif::ProgressBar::hidden()
         };
-        for f in &frames {
-            let frame = f.load().map_err(|e| bad_input(&e.path, &e.kind))?;
-            let images: Vec<image::GrayImage> = cameras
-                .iter()
-                .map(|&i| frame.images[i].to_luma8())
-                .collect();
-            let status = vo.push(f.t_ns, &images)?;
-            let t_map = Instant::now();
-            if !status.lost {
-                octree.insert(
-                    &vo.frame_points(MAP_STEP_PX, MAP_MAX_SIGMA_Z_M),
-                    vo.eye_in_world(),
-                );
-            }
-            map_ms += t_map.elapsed().as_secs_f64() * 1e3;
-            bar.inc(1);
-        }
+        // Three stages in a pipeline: a loader decodes the next frame's images, the odometry
+        // runs here, and the map fuses the last tracked frame's points; each stage keeps the
+        // order of the frames, so the results equal a serial run.
+        type Rays = Vec<(nalgebra::Vector3<f64>, Vec<nalgebra::Vector3<f64>>)>;
+        let (frames, cameras) = (&frames, &cameras);
+        let (octree, rays, mut map_ms) =
+            std::thread::scope(|scope| -> anyhow::Result<(Octree, Rays, f64)> {
+                let (frame_tx, frame_rx) = std::sync::mpsc::sync_channel(2);
+                let (map_tx, map_rx) =
+                    std::sync::mpsc::sync_channel::<(Vec<MapPoint>, nalgebra::Vector3<f64>)>(2);
+                let loader = scope.spawn(move || {
+                    for f in frames {
+                        let loaded = f.load().map(|frame| {
+                            let images: Vec<image::GrayImage> = cameras
+                                .iter()
+                                .map(|&i| frame.images[i].to_luma8())
+                                .collect();
+                            (f.t_ns, images)
+                        });
+                        let failed = loaded.is_err();
+                        if frame_tx.send(loaded).is_err() || failed {
+                            break;
+                        }
+                    }
+                });
+                let mapper = scope.spawn(move || {
+                    let mut octree = octree;
+                    let mut rays: Rays = Vec::new();
+                    let mut ms = 0.0;
+                    for (points, eye) in map_rx {
+                        let t_map = Instant::now();
+                        // Free-space rays, kept for the end (so that rays before and after a fish
+                        // see through it): a subsample, each stopped three standard deviations
+                        // (along the ray) short of its point.
+                        let ends: Vec<nalgebra::Vector3<f64>> = points
+                            .iter()
+                            .step_by(CARVE_EVERY)
+                            .map(|p| {
+                                let ray = p.p_in_world - eye;
+                                let dir = ray / ray.norm().max(1e-9);
+                                let var = (dir.transpose() * p.cov_in_world * dir)[(0, 0)];
+                                p.p_in_world - dir * (3.0 * var.max(0.0).sqrt())
+                            })
+                            .collect();
+                        rays.push((eye, ends));
+                        octree.insert(&points, eye);
+                        ms += t_map.elapsed().as_secs_f64() * 1e3;
+                    }
+                    (octree, rays, ms)
+                });
+                for loaded in frame_rx {
+                    let (t_ns, images) = loaded.map_err(|e| bad_input(&e.path, &e.kind))?;
+                    let status = vo.push(t_ns, &images)?;
+                    if !status.lost {
+                        let points = vo.frame_points(MAP_STEP_PX, MAP_MAX_SIGMA_Z_M);
+                        if map_tx.send((points, vo.eye_in_world())).is_err() {
+                            break;
+                        }
+                    }
+                    bar.inc(1);
+                }
+                drop(map_tx);
+                loader
+                    .join()
+                    .map_err(|_| anyhow::anyhow!("the frame loader panicked"))?;
+                mapper
+                    .join()
+                    .map_err(|_| anyhow::anyhow!("the map thread panicked"))
+            })?;
+        let mut octree = octree;
         bar.finish_and_clear();
         let body_from_cam0 = calib.cameras[0].body_from_cam;
         let cam0: Vec<StampedPose> = vo
@@ -251,11 +307,16 @@ impl Args {
             }
             Ok(())
         })?;
-        // The map: prune, the fused cloud at the finest level, the mesh one level coarser.
+        // The map: carve with every frame's rays, prune, the fused cloud at the finest level,
+        // the mesh one level coarser.
         let t_map = Instant::now();
+        let margin = octree.params().leaf_size_m;
+        octree.carve_frames(&rays, margin);
+        drop(rays);
         // Leaves seen in fewer than three frames are mismatches, marine snow or passing fish.
         octree.prune(&PruneParams {
             min_count: 3,
+            max_miss_ratio: 0.5,
             ..PruneParams::default()
         });
         let cloud = octree.points_at_level(octree.finest_level())?;

@@ -17,7 +17,7 @@ pub mod measure;
 pub mod mesh;
 pub mod octree;
 
-pub use measure::{Measurement, SurfaceError, measure_distance, surface_error};
+pub use measure::{Measurement, SurfaceError, measure_distance, surface_distances, surface_error};
 pub use mesh::{Mesh, MeshParams, extract_mesh, mesh_from_cloud};
 pub use octree::{
     CloudPoint, InsertStats, MapPoint, Octree, OctreeParams, PruneParams, PruneStats,

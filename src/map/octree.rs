@@ -32,14 +32,18 @@
 //!
 //! # Pruning and its limits
 //! [`Octree::prune`] removes leaves with fewer than `min_neighbours` other occupied leaves whose
-//! centres lie within `radius_m`, and leaves seen fewer than `min_count` times. There is **no
-//! free-space carving**: a spurious point that is not isolated (a fish seen in many frames
-//! near the reef) stays; rays are not traced through the octree.
+//! centres lie within `radius_m`, leaves seen fewer than `min_count` times, and leaves that
+//! more rays saw through than `max_miss_ratio` times their observations. The misses come from
+//! [`Octree::carve`] (free-space evidence): each frame casts a subsample of its rays through the
+//! octree, from the camera to `margin_m` short of each measured point, and every existing leaf
+//! on the way was seen through. A fish that swam on, or a mismatch floating in front of the
+//! reef, is seen through by the frames after it; a surface leaf is not (its rays end on it).
 //!
 //! # File format (`map.octree`, little-endian)
-//! `b"REEFOCT\0"`, version `u32` (= 1), `leaf_size_m f64`, `depth u32`, `center_m 3×f64`,
+//! `b"REEFOCT\0"`, version `u32` (= 2), `leaf_size_m f64`, `depth u32`, `center_m 3×f64`,
 //! leaf count `u64`, then per leaf (sorted by key) `key u64`, `A` (xx xy xz yy yz zz) `6×f64`,
-//! `b 3×f64`, `weight f64`, weighted colour sum `3×f64`, view sum `3×f64`, `count u32`.
+//! `b 3×f64`, `weight f64`, weighted colour sum `3×f64`, view sum `3×f64`, `count u32`,
+//! `misses u32`.
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
@@ -109,6 +113,9 @@ pub struct PruneParams {
     pub min_neighbours: usize,
     /// A leaf seen fewer times is removed (1 keeps all).
     pub min_count: u32,
+    /// A leaf that more rays saw through than this times its observations is removed (a fish
+    /// that swam on, a mismatch in front of the surface).
+    pub max_miss_ratio: f64,
 }
 
 impl Default for PruneParams {
@@ -117,6 +124,7 @@ impl Default for PruneParams {
             radius_m: 0.025,
             min_neighbours: 4,
             min_count: 1,
+            max_miss_ratio: 1.0,
         }
     }
 }
@@ -202,12 +210,19 @@ pub struct Leaf {
     view: [f64; 3],
     /// Observations.
     count: u32,
+    /// Rays that passed through the leaf to a surface behind it (free-space evidence).
+    misses: u32,
 }
 
 impl Leaf {
     /// Observations fused into this leaf.
     pub fn count(&self) -> u32 {
         self.count
+    }
+
+    /// Rays seen through this leaf (see [`Octree::carve`]).
+    pub fn misses(&self) -> u32 {
+        self.misses
     }
 
     fn info_matrix(&self) -> Matrix3<f64> {
@@ -229,14 +244,15 @@ impl Leaf {
         }
         self.weight += other.weight;
         self.count += other.count;
+        self.misses += other.misses;
     }
 }
 
 const MAX_DEPTH: u32 = 21;
 const MAGIC: &[u8; 8] = b"REEFOCT\0";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 const HEADER_BYTES: usize = 8 + 4 + 8 + 4 + 24 + 8;
-const LEAF_BYTES: usize = 8 + 48 + 24 + 8 + 24 + 24 + 4;
+const LEAF_BYTES: usize = 8 + 48 + 24 + 8 + 24 + 24 + 4 + 4;
 
 /// A multiplicative hash for Morton keys (Fx-style): fast, with no random state, so the map
 /// behaves the same in every run.
@@ -454,7 +470,84 @@ impl Octree {
         stats
     }
 
-    /// Remove isolated and rarely seen leaves (see the module docs; no free-space carving).
+    /// Free-space evidence: walk each ray from `eye_in_world` towards its measured `ends`,
+    /// stopping `margin_m` short of it (beyond the depth noise), and count a miss in every
+    /// existing leaf the ray passes through: the camera saw through it. Leaves are not created.
+    /// Returns the misses counted. Carving depends on the order of the frames (a ray only
+    /// carves leaves that exist when it is cast), unlike the fusion itself.
+    pub fn carve(
+        &mut self,
+        eye_in_world: Vector3<f64>,
+        ends: &[Vector3<f64>],
+        margin_m: f64,
+    ) -> usize {
+        let hits = self.seen_through(&eye_in_world, ends, margin_m);
+        self.count_misses(&hits)
+    }
+
+    /// [`Self::carve`] for many frames at once (`(eye, ends)` each), the lookups in parallel;
+    /// the same counts as carving them one by one after all were inserted.
+    pub fn carve_frames(
+        &mut self,
+        frames: &[(Vector3<f64>, Vec<Vector3<f64>>)],
+        margin_m: f64,
+    ) -> usize {
+        let hits: Vec<Vec<u64>> = frames
+            .par_iter()
+            .map(|(eye, ends)| self.seen_through(eye, ends, margin_m))
+            .collect();
+        hits.iter().map(|h| self.count_misses(h)).sum()
+    }
+
+    fn count_misses(&mut self, keys: &[u64]) -> usize {
+        let mut n = 0;
+        for key in keys {
+            if let Some(leaf) = self.leaves.get_mut(key) {
+                leaf.misses += 1;
+                n += 1;
+            }
+        }
+        n
+    }
+
+    /// The existing leaves the rays pass through (once per ray each), in ray order.
+    fn seen_through(
+        &self,
+        eye_in_world: &Vector3<f64>,
+        ends: &[Vector3<f64>],
+        margin_m: f64,
+    ) -> Vec<u64> {
+        // Leaf-sized steps: a ray crossing a leaf's corner for less than that may skip it (a
+        // miss not counted, never a false one).
+        let step = self.params.leaf_size_m;
+        let mut keys = Vec::new();
+        for end in ends {
+            let ray = end - eye_in_world;
+            let length = ray.norm() - margin_m;
+            if !(length > 0.0 && length.is_finite()) {
+                continue;
+            }
+            let dir = ray / ray.norm();
+            let mut last = None;
+            let mut s = 0.5 * step;
+            while s < length {
+                if let Some(cell) = self.cell_of(&(eye_in_world + dir * s)) {
+                    let key = morton_encode(cell);
+                    if last != Some(key) {
+                        last = Some(key);
+                        if self.leaves.contains_key(&key) {
+                            keys.push(key);
+                        }
+                    }
+                }
+                s += step;
+            }
+        }
+        keys
+    }
+
+    /// Remove isolated, rarely seen and seen-through leaves (see the module docs and
+    /// [`Self::carve`]).
     pub fn prune(&mut self, params: &PruneParams) -> PruneStats {
         let reach = (params.radius_m / self.params.leaf_size_m).max(0.0);
         let r = reach.ceil() as i64;
@@ -474,6 +567,9 @@ impl Octree {
             .filter(|key| {
                 let leaf = &leaves[*key];
                 if leaf.count < params.min_count {
+                    return true;
+                }
+                if f64::from(leaf.misses) > params.max_miss_ratio * f64::from(leaf.count) {
                     return true;
                 }
                 let c = morton_decode(**key);
@@ -642,6 +738,7 @@ impl Octree {
                 out.extend_from_slice(&v.to_le_bytes());
             }
             out.extend_from_slice(&leaf.count.to_le_bytes());
+            out.extend_from_slice(&leaf.misses.to_le_bytes());
         }
         out
     }
@@ -720,6 +817,7 @@ impl Octree {
                 color: [vals[10], vals[11], vals[12]],
                 view: [vals[13], vals[14], vals[15]],
                 count: r.u32(),
+                misses: r.u32(),
             };
             if leaves.insert(key, leaf).is_some() {
                 return Err(bad(format!("leaf key {key} appears twice")));
@@ -944,6 +1042,43 @@ mod tests {
                 .iter()
                 .all(|p| p.p_in_world.z.abs() < 1e-6)
         );
+    }
+
+    #[test]
+    fn carving_removes_what_later_frames_see_through_and_keeps_the_floor() {
+        let mut tree = Octree::new(OctreeParams::default()).unwrap();
+        let grid = |z: f64, x0: f64, n: usize| -> Vec<MapPoint> {
+            (0..n * n)
+                .map(|k| {
+                    point(
+                        x0 + 0.01 * (k % n) as f64 + 0.005,
+                        x0 + 0.01 * (k / n) as f64 + 0.005,
+                        z,
+                        0.003,
+                    )
+                })
+                .collect()
+        };
+        let eye = Vector3::new(0.2, 0.2, 1.6);
+        // A floor at z = 0 and a "fish" patch at z = 0.5, under the camera, seen in two frames.
+        let floor = grid(0.005, 0.0, 40);
+        let fish = grid(0.505, 0.17, 6);
+        for _ in 0..2 {
+            tree.insert(&floor, eye);
+            tree.insert(&fish, eye);
+        }
+        // The fish swims on: five frames see the floor through where it was.
+        let ends: Vec<Vector3<f64>> = floor.iter().map(|p| p.p_in_world).collect();
+        for _ in 0..5 {
+            assert!(tree.carve(eye, &ends, 0.04) > 0);
+            tree.insert(&floor, eye);
+        }
+        let before = tree.len();
+        tree.prune(&PruneParams::default());
+        let points = tree.points_at_level(tree.finest_level()).unwrap();
+        assert_eq!(before - tree.len(), 36, "the fish's 36 leaves go");
+        assert!(points.iter().all(|p| p.p_in_world.z.abs() < 0.01));
+        assert_eq!(points.len(), 1600, "the floor stays");
     }
 
     #[test]
