@@ -57,7 +57,10 @@ fn simulated_trinocular_dive_is_tracked() {
     assert!(v["mesh_triangles"].as_u64().unwrap() > 1000);
     // The map lies on the true seabed (loosely: fish and mismatches still reach the cloud).
     let surface = v["surface_error_mean_m"].as_f64().unwrap();
-    assert!(surface < 0.1, "cloud {surface} m from the true surface on average");
+    assert!(
+        surface < 0.1,
+        "cloud {surface} m from the true surface on average"
+    );
     let percent = v["ate_percent_of_path"].as_f64().unwrap();
     assert!(percent < 3.0, "ATE {percent} % of path");
     for file in [

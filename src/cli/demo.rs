@@ -38,6 +38,7 @@ impl Args {
             water: crate::sim::WaterKind::Clear,
             blackout: Vec::new(),
             jolt: Vec::new(),
+            markers: None,
             quiet: true,
             json: false,
         }

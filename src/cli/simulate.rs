@@ -1,5 +1,5 @@
 //! `reefmap simulate --rig RIG --out DIR [--seconds S] [--fps F] [--seed N] [--water clear|turbid]
-//! [--blackout START:LEN]... [--jolt T]...`: write a synthetic dive with exact ground truth as an
+//! [--blackout START:LEN]... [--jolt T]... [--markers D]`: write a synthetic dive with exact ground truth as an
 //! EuRoC/ASL folder.
 
 use std::io::IsTerminal;
@@ -42,6 +42,11 @@ pub struct Args {
     /// to test IMU aiding through textureless frames.
     #[arg(long, value_name = "T")]
     pub jolt: Vec<f64>,
+    /// Paint two flat survey markers (white disc of 3 cm radius in a black ring to 4.5 cm) D
+    /// metres apart on the reef, both in view around mid-dive; sim.json records their true
+    /// centres (`markers`) and 3D distance (`marker_distance_m`). E.g. 0.635.
+    #[arg(long, value_name = "D")]
+    pub markers: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -71,6 +76,7 @@ impl Args {
             water: self.water,
             blackouts: self.blackout.clone(),
             jolts: self.jolt.clone(),
+            markers: self.markers,
             ..SimParams::default()
         };
         let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
@@ -90,7 +96,11 @@ impl Args {
         };
         let report = match simulate(&rig, &params, &self.out, &progress) {
             Ok(r) => r,
-            Err(e @ SimError::BadParameter { .. }) => return Err(bad_argument(e)),
+            Err(
+                e @ (SimError::BadParameter { .. }
+                | SimError::MarkersOutOfRange { .. }
+                | SimError::MarkerOffReef { .. }),
+            ) => return Err(bad_argument(e)),
             Err(e) => return Err(anyhow::Error::new(e)).context("simulate"),
         };
         bar.finish_and_clear();

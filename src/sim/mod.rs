@@ -18,6 +18,22 @@
 //! The world (reef extent, snow, fish) is laid out for the motion without jolts, so a dive with
 //! events sees the same reef as the dive without them, and its frames outside the blackouts
 //! and jolts are byte-identical to that dive's.
+//!
+//! Survey markers (issue 6, the paper's check of measured distances): with
+//! [`SimParams::markers`] = `Some(D)` two flat markers (a white disc of radius
+//! [`MARKER_DISC_M`] in a black ring out to [`MARKER_RING_M`]) are painted into the reef's albedo
+//! ([`reef::Reef::paint_marker`]), so every camera renders them through the normal pipeline.
+//! They lie `D` apart horizontally, symmetric about the point `c` where cam0's optical axis meets
+//! the mean sand level (z = 0) at a time `t_m` near mid-dive, along cam0's image x axis
+//! `u` (made horizontal): `m± = c ± (D / 2) u`, so both are in view together around `t_m`
+//! (the diver swims along the image's y axis). Like a diver laying them on open ground, `t_m` is
+//! the time in `[0.35, 0.65] * seconds` (31 candidates) where the flatter of the two sites is
+//! flattest: the least `max(relief(m+), relief(m-))`, the relief being the height range over the
+//! marker's ring. Their true centres are on the rendered surface,
+//! `z = h(x, y)` ([`reef::Reef::height_at`]); `sim.json` records them (`markers`) and their true
+//! 3D distance (`marker_distance_m`, which differs from `D` by the height difference only). `D`
+//! must be more than [`MIN_MARKER_DISTANCE_M`] and at most [`max_marker_distance_m`], 70 % of
+//! cam0's horizontal footprint at the diving altitude.
 
 pub mod fauna;
 pub mod imu;
@@ -127,6 +143,8 @@ pub struct SimParams {
     pub blackouts: Vec<Blackout>,
     /// Centres (seconds from the first frame) of jolts ([`Jolt::at`]).
     pub jolts: Vec<f64>,
+    /// Horizontal distance between two painted survey markers (m); `None`: no markers.
+    pub markers: Option<f64>,
 }
 
 impl SimParams {
@@ -193,6 +211,7 @@ impl Default for SimParams {
             fish: 2,
             blackouts: Vec::new(),
             jolts: Vec::new(),
+            markers: None,
         }
     }
 }
@@ -206,6 +225,17 @@ pub enum SimError {
         value: f64,
         expected: &'static str,
     },
+    #[error(
+        "markers {distance_m} m apart is out of range ({min_m} < D <= {max_m} m, so that both \
+         markers are in cam0's view together)"
+    )]
+    MarkersOutOfRange {
+        distance_m: f64,
+        min_m: f64,
+        max_m: f64,
+    },
+    #[error("survey marker at ({x:.3}, {y:.3}) m falls outside the reef")]
+    MarkerOffReef { x: f64, y: f64 },
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,
@@ -246,6 +276,13 @@ pub struct DiveSummary {
     /// Centre of each jolt in seconds (left out when there are none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub jolts: Vec<f64>,
+    /// True centres `[x, y, z]` (m, world) of the survey markers, on the rendered surface (left
+    /// out without markers).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub markers: Vec<[f64; 3]>,
+    /// True 3D distance between the two markers (m; left out without markers).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub marker_distance_m: Option<f64>,
 }
 
 /// What a simulation wrote, and how long it took.
@@ -267,6 +304,107 @@ pub struct World {
     pub water: Water,
     /// Maps the lamp's frame (z along its beam) into the body frame.
     pub body_from_lamp: Isometry3<f64>,
+    /// True centres of the painted survey markers (empty without markers).
+    pub markers: Vec<Vector3<f64>>,
+}
+
+/// Radius of a survey marker's white disc (m).
+pub const MARKER_DISC_M: f64 = 0.03;
+
+/// Outer radius of a survey marker's black ring (m).
+pub const MARKER_RING_M: f64 = 0.045;
+
+/// Smallest distance between the two survey markers (m, exclusive).
+pub const MIN_MARKER_DISTANCE_M: f64 = 0.1;
+
+/// Largest distance between the two survey markers (m) for `rig` and `motion`: 70 % of cam0's
+/// footprint along its image x axis at the diving altitude,
+/// `0.7 * 2 * altitude * min(cx, width - cx) / fx`.
+pub fn max_marker_distance_m(rig: &Rig, motion: &MotionParams) -> f64 {
+    let cam = &rig.calib.cameras[0].camera;
+    let half = cam.cx.min(f64::from(cam.width) - cam.cx) / cam.fx;
+    0.7 * 2.0 * motion.altitude_m * half
+}
+
+/// Height range of `reef` over the disc of radius `radius_m` about `(x, y)` (9 x 9 samples);
+/// infinite where part of it is off the reef.
+fn relief_m(reef: &Reef, x: f64, y: f64, radius_m: f64) -> f64 {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for j in -4..=4 {
+        for i in -4..=4 {
+            let (dx, dy) = (f64::from(i) / 4.0 * radius_m, f64::from(j) / 4.0 * radius_m);
+            if dx.hypot(dy) > radius_m * 1.0001 {
+                continue;
+            }
+            match reef.height_at(x + dx, y + dy) {
+                Some(z) => {
+                    lo = lo.min(z);
+                    hi = hi.max(z);
+                }
+                None => return f64::INFINITY,
+            }
+        }
+    }
+    hi - lo
+}
+
+/// The marker sites of the module docs: the candidate time near mid-dive with the flattest
+/// pair of sites ([`marker_sites_at`]).
+fn marker_sites(
+    reef: &Reef,
+    motion: &DiverMotion,
+    body_from_cam0: &Isometry3<f64>,
+    seconds: f64,
+    distance_m: f64,
+) -> [(f64, f64); 2] {
+    let candidates = 31;
+    let mut best = (
+        f64::INFINITY,
+        marker_sites_at(motion, body_from_cam0, 0.5 * seconds, distance_m),
+    );
+    for k in 0..candidates {
+        let t = seconds * (0.35 + 0.3 * k as f64 / (candidates - 1) as f64);
+        let sites = marker_sites_at(motion, body_from_cam0, t, distance_m);
+        let relief = sites
+            .iter()
+            .map(|&(x, y)| relief_m(reef, x, y, MARKER_RING_M))
+            .fold(0.0, f64::max);
+        if relief < best.0 {
+            best = (relief, sites);
+        }
+    }
+    best.1
+}
+
+/// `c ± (D / 2) u` about the point `c` where cam0's optical axis at `t_s` meets z = 0, `u`
+/// cam0's image x axis made horizontal.
+fn marker_sites_at(
+    motion: &DiverMotion,
+    body_from_cam0: &Isometry3<f64>,
+    t_s: f64,
+    distance_m: f64,
+) -> [(f64, f64); 2] {
+    let world_from_cam0 = motion.state(t_s).world_from_body * body_from_cam0;
+    let origin = world_from_cam0.translation.vector;
+    let axis = world_from_cam0.rotation * Vector3::z();
+    // The camera looks down (axis.z < 0); fall back to the point below it otherwise.
+    let c = if axis.z < -0.2 {
+        origin + axis * (-origin.z / axis.z)
+    } else {
+        origin
+    };
+    let x_axis = world_from_cam0.rotation * Vector3::x();
+    let h = Vector3::new(x_axis.x, x_axis.y, 0.0);
+    let u = if h.norm() > 1e-6 {
+        h.normalize()
+    } else {
+        Vector3::y()
+    };
+    let half = 0.5 * distance_m;
+    [
+        (c.x - half * u.x, c.y - half * u.y),
+        (c.x + half * u.x, c.y + half * u.y),
+    ]
 }
 
 fn rng_for(seed: u64, purpose: &[u64]) -> ChaCha8Rng {
@@ -326,12 +464,39 @@ impl World {
             })
             .fold(0.0, f64::max);
         let margin = params.motion.altitude_m * half_fov * 1.4 + 0.5;
-        let reef = Reef::generate(
+        let mut reef = Reef::generate(
             (lo.x - margin, hi.x + margin),
             (lo.y - margin, hi.y + margin),
             &params.reef,
             &mut rng_for(params.seed, &[PURPOSE_REEF]),
         );
+        let mut markers = Vec::new();
+        if let Some(distance_m) = params.markers {
+            let max_m = max_marker_distance_m(rig, &params.motion);
+            if !(distance_m.is_finite()
+                && distance_m > MIN_MARKER_DISTANCE_M
+                && distance_m <= max_m)
+            {
+                return Err(SimError::MarkersOutOfRange {
+                    distance_m,
+                    min_m: MIN_MARKER_DISTANCE_M,
+                    max_m: (max_m * 1e3).floor() / 1e3,
+                });
+            }
+            for (x, y) in marker_sites(
+                &reef,
+                &base_motion,
+                &rig.calib.cameras[0].body_from_cam,
+                params.seconds,
+                distance_m,
+            ) {
+                let z = reef
+                    .height_at(x, y)
+                    .ok_or(SimError::MarkerOffReef { x, y })?;
+                reef.paint_marker(x, y, MARKER_DISC_M, MARKER_RING_M);
+                markers.push(Vector3::new(x, y, z));
+            }
+        }
         let water = params.water.water();
         let current = Vector3::new(0.04, 0.02, 0.0);
         let drift = current * (params.seconds + 1.0);
@@ -367,6 +532,7 @@ impl World {
             snow,
             water,
             body_from_lamp,
+            markers,
         })
     }
 
@@ -680,6 +846,11 @@ fn write_dive(
             .map(|b| [b.start_s, b.len_s])
             .collect(),
         jolts: params.jolts.clone(),
+        markers: world.markers.iter().map(|m| [m.x, m.y, m.z]).collect(),
+        marker_distance_m: match world.markers.as_slice() {
+            [a, b] => Some((a - b).norm()),
+            _ => None,
+        },
     };
     let json = dir.join("sim.json");
     let text = serde_json::to_string_pretty(&dive).unwrap_or_default();

@@ -56,6 +56,12 @@ struct Feature {
     seed: u64,
 }
 
+/// Linear albedo of a survey marker's white disc ([`Reef::paint_marker`]).
+pub const MARKER_WHITE: f32 = 0.9;
+
+/// Linear albedo of a survey marker's black ring.
+pub const MARKER_BLACK: f32 = 0.03;
+
 /// Texels per tile side of the albedo texture (a power of two).
 const TILE: usize = 8;
 
@@ -450,6 +456,56 @@ impl Reef {
             let bot = f32::from(c[k]) + fu * (f32::from(d[k]) - f32::from(c[k]));
             (top + fv * (bot - top)) * (1.0 / 255.0)
         })
+    }
+
+    /// Paint a flat survey marker into the albedo, centred at `(x, y)`: a white disc of radius
+    /// `disc_m` (albedo [`MARKER_WHITE`]) inside a black ring out to `ring_m` (albedo
+    /// [`MARKER_BLACK`]), seen from above (the pattern is a function of the horizontal
+    /// distance `r` to the centre, draped over the relief like the rest of the texture).
+    ///
+    /// Each texel takes the coverage-weighted mix of what lies under it (4 x 4 samples per
+    /// texel, the texel's footprint being `[x - t/2, x + t/2]` around its centre), so the edges
+    /// are anti-aliased and the painted pattern is symmetric about the centre to a fraction of
+    /// a texel, wherever the centre falls on the texel grid. Texels outside the reef are skipped.
+    pub fn paint_marker(&mut self, x: f64, y: f64, disc_m: f64, ring_m: f64) {
+        const SUB: usize = 4;
+        let t = self.texel_m;
+        let reach = ring_m + t;
+        let i0 = ((x - reach - self.x0) / t).floor().max(0.0) as usize;
+        let i1 = (((x + reach - self.x0) / t).ceil().max(0.0) as usize).min(self.tx - 1);
+        let j0 = ((y - reach - self.y0) / t).floor().max(0.0) as usize;
+        let j1 = (((y + reach - self.y0) / t).ceil().max(0.0) as usize).min(self.ty - 1);
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let (cx, cy) = (self.x0 + i as f64 * t, self.y0 + j as f64 * t);
+                let (mut white, mut black) = (0usize, 0usize);
+                for sj in 0..SUB {
+                    for si in 0..SUB {
+                        let px = cx + ((si as f64 + 0.5) / SUB as f64 - 0.5) * t;
+                        let py = cy + ((sj as f64 + 0.5) / SUB as f64 - 0.5) * t;
+                        let r = (px - x).hypot(py - y);
+                        if r < disc_m {
+                            white += 1;
+                        } else if r < ring_m {
+                            black += 1;
+                        }
+                    }
+                }
+                if white + black == 0 {
+                    continue;
+                }
+                let k = texel_index(self.tiles_x, i, j);
+                let n = (SUB * SUB) as f32;
+                let (fw, fb) = (white as f32 / n, black as f32 / n);
+                let old = self.albedo[k];
+                self.albedo[k] = std::array::from_fn(|c| {
+                    let v = fw * MARKER_WHITE
+                        + fb * MARKER_BLACK
+                        + (1.0 - fw - fb) * f32::from(old[c]) / 255.0;
+                    (v.clamp(0.0, 1.0) * 255.0).round() as u8
+                });
+            }
+        }
     }
 
     /// The true surface as a triangle mesh: vertices (f32 world coordinates), sRGB vertex
