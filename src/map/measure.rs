@@ -10,6 +10,29 @@
 //!
 //! [`measure_distance`] snaps two picked points to their nearest cloud points (a kiddo k-d
 //! tree) and returns the distance between the snapped points, with how far each pick moved.
+//!
+//! [`locate_marker`] refines a rough pick to the centre of a survey marker: a bright disc inside
+//! a dark ring (the simulator's `--markers`, or a printed target), as seen in the cloud's
+//! intensity (the mean of each point's colour channels). Among the points within `radius_m` of
+//! the current centre `c`:
+//! 1. Otsu's threshold `t` on their intensities (256 bins; the `t` that maximises the
+//!    between-class variance `w0 w1 (m1 - m0)^2`); the classes must differ by at least
+//!    [`MIN_MARKER_CONTRAST`] grey levels, else there is no marker;
+//! 2. the bright points (`I > t`) are split into connected blobs, two points being linked when
+//!    closer than `1.3 s`, `s` the median nearest-neighbour spacing of the neighbourhood (1 cm
+//!    for the 1 cm octree leaves of `reefmap process`), so the dark ring cuts the disc off from
+//!    bright ground around it;
+//! 3. the marker is the heaviest blob that stays clear of the neighbourhood's rim (no point
+//!    within `1.3 s` of the sphere `|p - c| = radius_m`: bright ground that runs out of the
+//!    neighbourhood is not a marker), and its centre the weighted centroid
+//!    `sum w_i p_i / sum w_i`, `w_i = I_i - t` (points near the disc's edge, partly dark, count
+//!    less: sub-point precision for a symmetric disc).
+//!
+//! The search runs twice, the second time about the first centre (so the neighbourhood is
+//! centred on the disc and its rim cuts only ground). Limits: the pick must be within about
+//! `radius_m` minus the marker's outer radius of the true centre; the centroid of a disc draped
+//! over a curved surface lies off the surface by its sagitta (0.5 mm for a 3 cm disc on a 1 m
+//! radius of curvature).
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::Vector3;
@@ -120,6 +143,189 @@ pub struct Measurement {
     pub b_offset_m: f64,
 }
 
+/// Least difference between the mean intensities of the dark and the bright class (grey levels
+/// of 255) for [`locate_marker`] to see a marker.
+pub const MIN_MARKER_CONTRAST: f64 = 30.0;
+
+/// A survey marker found by [`locate_marker`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MarkerFix {
+    /// The marker's centre: the weighted centroid of its bright disc (m, world).
+    pub centre_in_world: Vector3<f64>,
+    /// Points of the bright disc.
+    pub points: usize,
+    /// `|centre - pick|` (m).
+    pub offset_m: f64,
+    /// Mean intensity of the bright class minus the dark class (grey levels).
+    pub contrast: f64,
+}
+
+/// Otsu's threshold of `values` (0..=255): the bin edge that maximises the between-class
+/// variance, and the difference of the class means; `None` when all fall in one bin.
+fn otsu(values: &[f64]) -> Option<(f64, f64)> {
+    let mut hist = [0usize; 256];
+    for &v in values {
+        hist[v.clamp(0.0, 255.0) as usize] += 1;
+    }
+    let n = values.len() as f64;
+    let total: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| i as f64 * c as f64)
+        .sum();
+    let (mut w0, mut sum0) = (0.0, 0.0);
+    let mut best: Option<(f64, f64, f64)> = None;
+    for (i, &c) in hist.iter().enumerate().take(255) {
+        w0 += c as f64;
+        sum0 += i as f64 * c as f64;
+        let w1 = n - w0;
+        if w0 == 0.0 || w1 == 0.0 {
+            continue;
+        }
+        let (m0, m1) = (sum0 / w0, (total - sum0) / w1);
+        let between = w0 * w1 * (m1 - m0) * (m1 - m0);
+        if best.is_none_or(|b| between > b.0) {
+            best = Some((between, i as f64 + 1.0, m1 - m0));
+        }
+    }
+    best.map(|(_, t, contrast)| (t, contrast))
+}
+
+/// One pass of [`locate_marker`] about `centre`: the heaviest bright blob clear of the rim.
+fn marker_pass(
+    cloud: &[CloudPoint],
+    centre: Vector3<f64>,
+    radius_m: f64,
+) -> Result<(Vector3<f64>, usize, f64), MapError> {
+    let no_marker = |contrast: f64| MapError::NoMarker {
+        pick: [centre.x, centre.y, centre.z],
+        radius_m,
+        contrast,
+    };
+    let near: Vec<(Vector3<f64>, f64)> = cloud
+        .iter()
+        .map(|p| (p.p_in_world.cast::<f64>(), p))
+        .filter(|(q, _)| q.iter().all(|v| v.is_finite()) && (q - centre).norm() <= radius_m)
+        .map(|(q, p)| {
+            let i = p.color.iter().map(|&c| f64::from(c)).sum::<f64>() / 3.0;
+            (q, i)
+        })
+        .collect();
+    if near.is_empty() {
+        return Err(MapError::NothingNearPick {
+            pick: [centre.x, centre.y, centre.z],
+            radius_m,
+        });
+    }
+    let intensities: Vec<f64> = near.iter().map(|n| n.1).collect();
+    let (t, contrast) = otsu(&intensities).ok_or_else(|| no_marker(0.0))?;
+    if contrast < MIN_MARKER_CONTRAST || near.len() < 4 {
+        return Err(no_marker(contrast));
+    }
+    // Link distance from the median nearest-neighbour spacing.
+    let mut spacing: Vec<f64> = near
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            near.iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .map(|(_, b)| (a.0 - b.0).norm())
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    spacing.sort_unstable_by(f64::total_cmp);
+    let link = 1.3 * spacing[spacing.len() / 2];
+    let bright: Vec<usize> = (0..near.len()).filter(|&i| near[i].1 > t).collect();
+    // Connected blobs of bright points (flood fill; the neighbourhood is small).
+    let mut blob = vec![usize::MAX; bright.len()];
+    let mut best: Option<(f64, Vector3<f64>, usize)> = None;
+    for seed in 0..bright.len() {
+        if blob[seed] != usize::MAX {
+            continue;
+        }
+        blob[seed] = seed;
+        let mut stack = vec![seed];
+        let mut members = Vec::new();
+        while let Some(k) = stack.pop() {
+            members.push(k);
+            for (m, id) in blob.iter_mut().enumerate() {
+                if *id == usize::MAX && (near[bright[k]].0 - near[bright[m]].0).norm() < link {
+                    *id = seed;
+                    stack.push(m);
+                }
+            }
+        }
+        let on_rim = members
+            .iter()
+            .any(|&k| (near[bright[k]].0 - centre).norm() > radius_m - link);
+        if on_rim {
+            continue;
+        }
+        let (mut weight, mut sum) = (0.0, Vector3::zeros());
+        for &k in &members {
+            let (p, i) = near[bright[k]];
+            weight += i - t;
+            sum += p * (i - t);
+        }
+        if weight > 0.0 && best.is_none_or(|b| weight > b.0) {
+            best = Some((weight, sum / weight, members.len()));
+        }
+    }
+    let (_, found, points) = best.ok_or_else(|| no_marker(contrast))?;
+    Ok((found, points, contrast))
+}
+
+/// The centre of the survey marker (a bright disc in a dark ring) near `pick`: the method of
+/// the module docs, run about `pick` and again about its result.
+///
+/// # Errors
+/// [`MapError::NothingNearPick`] when no cloud point lies within `radius_m` of the pick (or of
+/// the first estimate); [`MapError::NoMarker`] when the neighbourhood has too little contrast
+/// or no bright blob clear of its rim; [`MapError::InvalidParams`] for a non-finite pick or a
+/// non-positive radius.
+///
+/// # Example
+/// ```
+/// use nalgebra::Vector3;
+/// use reefmap::map::{CloudPoint, locate_marker};
+/// // A gray plane on a 1 cm grid with a white disc of radius 3 cm in a black ring to 4.5 cm.
+/// let mut cloud = Vec::new();
+/// for j in -15..=15 {
+///     for i in -15..=15 {
+///         let p = Vector3::new(i as f32 * 0.01, j as f32 * 0.01, 0.0);
+///         let r = p.norm();
+///         let v = if r < 0.03 { 240 } else if r < 0.045 { 10 } else { 120 };
+///         cloud.push(CloudPoint { p_in_world: p, normal: Vector3::z(), color: [v; 3], weight: 1.0, count: 1 });
+///     }
+/// }
+/// let fix = locate_marker(&cloud, Vector3::new(0.02, 0.0, 0.0), 0.06).unwrap();
+/// assert!(fix.centre_in_world.norm() < 0.005);
+/// ```
+pub fn locate_marker(
+    cloud: &[CloudPoint],
+    pick: Vector3<f64>,
+    radius_m: f64,
+) -> Result<MarkerFix, MapError> {
+    if !(pick.iter().all(|v| v.is_finite()) && radius_m.is_finite() && radius_m > 0.0) {
+        return Err(MapError::InvalidParams {
+            reason: format!(
+                "marker pick ({}, {}, {}) with radius {radius_m} m: need a finite pick and a \
+                 positive radius",
+                pick.x, pick.y, pick.z
+            ),
+        });
+    }
+    let (first, _, _) = marker_pass(cloud, pick, radius_m)?;
+    let (centre, points, contrast) = marker_pass(cloud, first, radius_m)?;
+    Ok(MarkerFix {
+        centre_in_world: centre,
+        points,
+        offset_m: (centre - pick).norm(),
+        contrast,
+    })
+}
+
 /// Snap `a` and `b` to their nearest points of `cloud` and measure between the snaps.
 ///
 /// # Errors
@@ -210,6 +416,93 @@ mod tests {
             triangles: vec![],
         };
         assert!(surface_error(&points, &empty).is_err());
+    }
+
+    /// A tilted gray plane sampled on a jittered 1 cm grid (seeded) with a marker centred at
+    /// `centre`: intensity 235 inside 3 cm, 12 in the ring to 4.5 cm, 100..140 ground, each
+    /// point's intensity the mean over its 1 cm cell (as fused octree leaves blur it).
+    fn marker_cloud(centre: Vector3<f64>) -> Vec<CloudPoint> {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(3);
+        let height = |x: f64, y: f64| 0.2 + 0.15 * x - 0.1 * y;
+        let level = |x: f64, y: f64| {
+            let r = (x - centre.x).hypot(y - centre.y);
+            if r < 0.03 {
+                235.0
+            } else if r < 0.045 {
+                12.0
+            } else {
+                120.0 + 20.0 * (37.0 * x).sin() * (41.0 * y).cos()
+            }
+        };
+        let mut cloud = Vec::new();
+        for j in -25..=25 {
+            for i in -25..=25 {
+                let (x, y) = (
+                    centre.x + 0.0037 + f64::from(i) * 0.01 + rng.random_range(-0.002..0.002),
+                    centre.y - 0.0021 + f64::from(j) * 0.01 + rng.random_range(-0.002..0.002),
+                );
+                let mut v = 0.0;
+                for sj in 0..5 {
+                    for si in 0..5 {
+                        let dx = (f64::from(si) - 2.0) * 0.002;
+                        let dy = (f64::from(sj) - 2.0) * 0.002;
+                        v += level(x + dx, y + dy) / 25.0;
+                    }
+                }
+                let z = height(x, y) + rng.random_range(-0.001..0.001);
+                cloud.push(CloudPoint {
+                    p_in_world: Vector3::new(x as f32, y as f32, z as f32),
+                    normal: Vector3::z(),
+                    color: [v.round() as u8; 3],
+                    weight: 1.0,
+                    count: 1,
+                });
+            }
+        }
+        cloud
+    }
+
+    #[test]
+    fn locate_marker_recovers_the_disc_centre_from_an_offset_pick() {
+        let (x, y) = (1.2345, -0.4321);
+        let centre = Vector3::new(x, y, 0.2 + 0.15 * x - 0.1 * y);
+        let cloud = marker_cloud(centre);
+        for offset in [
+            Vector3::new(0.02, 0.0, 0.0),
+            Vector3::new(0.0, -0.02, 0.005),
+            Vector3::new(-0.014, 0.014, -0.01),
+        ] {
+            let fix = locate_marker(&cloud, centre + offset, 0.06).unwrap();
+            let err = (fix.centre_in_world - centre).norm();
+            assert!(err < 0.005, "offset {offset:?}: {fix:?}, error {err} m");
+            assert!((12..=40).contains(&fix.points), "{fix:?}");
+            assert!((fix.offset_m - (fix.centre_in_world - centre - offset).norm()).abs() < 1e-12);
+            assert!(fix.contrast > 100.0);
+        }
+        // Far from the cloud; ground only (bright ground running off the neighbourhood is no
+        // marker); uniform intensity; a bad radius.
+        assert!(matches!(
+            locate_marker(&cloud, centre + Vector3::new(0.0, 0.0, 1.0), 0.06),
+            Err(MapError::NothingNearPick { .. })
+        ));
+        assert!(matches!(
+            locate_marker(&cloud, centre + Vector3::new(0.18, 0.0, 0.027), 0.06),
+            Err(MapError::NoMarker { .. })
+        ));
+        let flat: Vec<CloudPoint> = cloud
+            .iter()
+            .map(|p| CloudPoint {
+                color: [128; 3],
+                ..*p
+            })
+            .collect();
+        assert!(matches!(
+            locate_marker(&flat, centre, 0.06),
+            Err(MapError::NoMarker { .. })
+        ));
+        assert!(locate_marker(&cloud, centre, 0.0).is_err());
+        assert!(locate_marker(&cloud, Vector3::new(f64::NAN, 0.0, 0.0), 0.06).is_err());
     }
 
     #[test]

@@ -17,7 +17,9 @@ pub mod measure;
 pub mod mesh;
 pub mod octree;
 
-pub use measure::{Measurement, SurfaceError, measure_distance, surface_error};
+pub use measure::{
+    MarkerFix, Measurement, SurfaceError, locate_marker, measure_distance, surface_error,
+};
 pub use mesh::{Mesh, MeshParams, extract_mesh, mesh_from_cloud};
 pub use octree::{
     CloudPoint, InsertStats, MapPoint, Octree, OctreeParams, PruneParams, PruneStats,
@@ -55,6 +57,28 @@ pub enum MapError {
     BadSurface {
         /// What is wrong.
         reason: String,
+    },
+    /// No cloud point near a pick.
+    #[error("no cloud points within {radius_m} m of ({:.3}, {:.3}, {:.3})", pick[0], pick[1], pick[2])]
+    NothingNearPick {
+        /// The pick (m, world).
+        pick: [f64; 3],
+        /// The search radius (m).
+        radius_m: f64,
+    },
+    /// No bright marker disc near a pick.
+    #[error(
+        "no marker (a bright disc in a dark ring) within {radius_m} m of ({:.3}, {:.3}, {:.3}) \
+         (intensity contrast {contrast:.0} grey levels)",
+        pick[0], pick[1], pick[2]
+    )]
+    NoMarker {
+        /// The pick (m, world).
+        pick: [f64; 3],
+        /// The search radius (m).
+        radius_m: f64,
+        /// Bright minus dark class mean intensity (grey levels; 0 when uniform).
+        contrast: f64,
     },
     /// An empty cloud where points are needed.
     #[error("the point cloud is empty")]
