@@ -7,6 +7,7 @@
 pub mod demo;
 pub mod eval;
 pub mod inspect;
+pub mod measure;
 pub mod mesh;
 pub mod process;
 pub mod simulate;
@@ -43,6 +44,8 @@ pub enum Command {
     Eval(eval::Args),
     /// A mesh or point cloud from a saved octree (`map.octree`) at a chosen level.
     Mesh(mesh::Args),
+    /// The distance between two picked points of a cloud, each refined to a marker's centre.
+    Measure(measure::Args),
 }
 
 /// An error caused by the user's input: exit code 2, one line naming the file and the problem.
@@ -96,6 +99,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Demo(args) => args.run(),
         Command::Eval(args) => args.run(),
         Command::Mesh(args) => args.run(),
+        Command::Measure(args) => args.run(),
     }
 }
 

@@ -14,25 +14,27 @@
 //! [`locate_marker`] refines a rough pick to the centre of a survey marker: a bright disc inside
 //! a dark ring (the simulator's `--markers`, or a printed target), as seen in the cloud's
 //! intensity (the mean of each point's colour channels). Among the points within `radius_m` of
-//! the current centre `c`:
-//! 1. Otsu's threshold `t` on their intensities (256 bins; the `t` that maximises the
-//!    between-class variance `w0 w1 (m1 - m0)^2`); the classes must differ by at least
-//!    [`MIN_MARKER_CONTRAST`] grey levels, else there is no marker;
-//! 2. the bright points (`I > t`) are split into connected blobs, two points being linked when
-//!    closer than `1.3 s`, `s` the median nearest-neighbour spacing of the neighbourhood (1 cm
-//!    for the 1 cm octree leaves of `reefmap process`), so the dark ring cuts the disc off from
-//!    bright ground around it;
-//! 3. the marker is the heaviest blob that stays clear of the neighbourhood's rim (no point
-//!    within `1.3 s` of the sphere `|p - c| = radius_m`: bright ground that runs out of the
-//!    neighbourhood is not a marker), and its centre the weighted centroid
-//!    `sum w_i p_i / sum w_i`, `w_i = I_i - t` (points near the disc's edge, partly dark, count
-//!    less: sub-point precision for a symmetric disc).
+//! the current centre `c` (the neighbourhood) and within `2 radius_m` (the context):
+//! 1. three-class Otsu thresholds `t1 < t2` on their intensities (256 bins; the pair that
+//!    maximises the between-class variance `sum_k w_k (m_k - m)^2`: dark ring, ground, disc),
+//!    the brightest and darkest class means differing by at least [`MIN_MARKER_CONTRAST`] grey
+//!    levels, else there is no marker; `t = t2` separates the disc from the ground, which may be
+//!    nearly as bright under a strong lamp;
+//! 2. the bright points (`I >= t`) of the context are split into connected blobs, two points
+//!    being linked when closer than `2 s`, `s` the median nearest-neighbour spacing of the
+//!    context (about 7 mm for the fused 1 cm octree leaves of `reefmap process`), so the dark
+//!    ring cuts the disc off from bright ground around it;
+//! 3. the marker is the heaviest blob whose centre lies within `radius_m` of `c` and that stays
+//!    clear of the context's rim (no point within `2 s` of the sphere `|p - c| = 2 radius_m`:
+//!    bright ground that runs out of the context is not a marker), its centre the weighted
+//!    centroid `sum w_i p_i / sum w_i`, `w_i = I_i - t + 1` (points near the disc's edge,
+//!    partly dark, count less: sub-point precision for a symmetric disc).
 //!
 //! The search runs twice, the second time about the first centre (so the neighbourhood is
-//! centred on the disc and its rim cuts only ground). Limits: the pick must be within about
-//! `radius_m` minus the marker's outer radius of the true centre; the centroid of a disc draped
-//! over a curved surface lies off the surface by its sagitta (0.5 mm for a 3 cm disc on a 1 m
-//! radius of curvature).
+//! centred on the disc). Limits: the pick must be within `radius_m` of the true centre, and the
+//! disc should fill a good part of the neighbourhood (a 3 cm disc: `radius_m` of 4-8 cm), for
+//! the thresholds are drawn from it; the centroid of a disc draped over a curved surface lies
+//! off the surface by its sagitta (0.5 mm for a 3 cm disc on a 1 m radius of curvature).
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::Vector3;
@@ -160,35 +162,43 @@ pub struct MarkerFix {
     pub contrast: f64,
 }
 
-/// Otsu's threshold of `values` (0..=255): the bin edge that maximises the between-class
-/// variance, and the difference of the class means; `None` when all fall in one bin.
-fn otsu(values: &[f64]) -> Option<(f64, f64)> {
-    let mut hist = [0usize; 256];
+/// Three-class Otsu thresholds of `values` (0..=255): the bin edges `t1 < t2` that maximise
+/// the between-class variance `sum_k w_k m_k^2` (the total mean being fixed), and the
+/// difference of the brightest and the darkest class means; `None` with fewer than three
+/// distinct bins.
+fn otsu3(values: &[f64]) -> Option<(f64, f64, f64)> {
+    let mut hist = [0.0f64; 256];
     for &v in values {
-        hist[v.clamp(0.0, 255.0) as usize] += 1;
+        hist[v.clamp(0.0, 255.0) as usize] += 1.0;
     }
-    let n = values.len() as f64;
-    let total: f64 = hist
-        .iter()
-        .enumerate()
-        .map(|(i, &c)| i as f64 * c as f64)
-        .sum();
-    let (mut w0, mut sum0) = (0.0, 0.0);
-    let mut best: Option<(f64, f64, f64)> = None;
-    for (i, &c) in hist.iter().enumerate().take(255) {
-        w0 += c as f64;
-        sum0 += i as f64 * c as f64;
-        let w1 = n - w0;
-        if w0 == 0.0 || w1 == 0.0 {
+    // Prefix sums of counts and intensity sums: class [a, b) has w = W[b] - W[a].
+    let (mut w, mut s) = ([0.0f64; 257], [0.0f64; 257]);
+    for i in 0..256 {
+        w[i + 1] = w[i] + hist[i];
+        s[i + 1] = s[i] + hist[i] * i as f64;
+    }
+    let class = |a: usize, b: usize| (w[b] - w[a], s[b] - s[a]);
+    let mut best: Option<(f64, usize, usize)> = None;
+    for t1 in 1..255 {
+        let (w0, s0) = class(0, t1);
+        if w0 == 0.0 {
             continue;
         }
-        let (m0, m1) = (sum0 / w0, (total - sum0) / w1);
-        let between = w0 * w1 * (m1 - m0) * (m1 - m0);
-        if best.is_none_or(|b| between > b.0) {
-            best = Some((between, i as f64 + 1.0, m1 - m0));
+        for t2 in t1 + 1..256 {
+            let ((w1, s1), (w2, s2)) = (class(t1, t2), class(t2, 256));
+            if w1 == 0.0 || w2 == 0.0 {
+                continue;
+            }
+            let between = s0 * s0 / w0 + s1 * s1 / w1 + s2 * s2 / w2;
+            if best.is_none_or(|b| between > b.0) {
+                best = Some((between, t1, t2));
+            }
         }
     }
-    best.map(|(_, t, contrast)| (t, contrast))
+    best.map(|(_, t1, t2)| {
+        let ((w0, s0), (w2, s2)) = (class(0, t1), class(t2, 256));
+        (t1 as f64, t2 as f64, s2 / w2 - s0 / w0)
+    })
 }
 
 /// One pass of [`locate_marker`] about `centre`: the heaviest bright blob clear of the rim.
@@ -202,24 +212,29 @@ fn marker_pass(
         radius_m,
         contrast,
     };
+    // The context (twice the radius) for tracing blobs; the neighbourhood for the statistics.
+    let context = 2.0 * radius_m;
     let near: Vec<(Vector3<f64>, f64)> = cloud
         .iter()
         .map(|p| (p.p_in_world.cast::<f64>(), p))
-        .filter(|(q, _)| q.iter().all(|v| v.is_finite()) && (q - centre).norm() <= radius_m)
+        .filter(|(q, _)| q.iter().all(|v| v.is_finite()) && (q - centre).norm() <= context)
         .map(|(q, p)| {
             let i = p.color.iter().map(|&c| f64::from(c)).sum::<f64>() / 3.0;
             (q, i)
         })
         .collect();
-    if near.is_empty() {
+    let inner: Vec<usize> = (0..near.len())
+        .filter(|&i| (near[i].0 - centre).norm() <= radius_m)
+        .collect();
+    if inner.is_empty() {
         return Err(MapError::NothingNearPick {
             pick: [centre.x, centre.y, centre.z],
             radius_m,
         });
     }
-    let intensities: Vec<f64> = near.iter().map(|n| n.1).collect();
-    let (t, contrast) = otsu(&intensities).ok_or_else(|| no_marker(0.0))?;
-    if contrast < MIN_MARKER_CONTRAST || near.len() < 4 {
+    let intensities: Vec<f64> = inner.iter().map(|&i| near[i].1).collect();
+    let (_, t, contrast) = otsu3(&intensities).ok_or_else(|| no_marker(0.0))?;
+    if contrast < MIN_MARKER_CONTRAST || inner.len() < 4 {
         return Err(no_marker(contrast));
     }
     // Link distance from the median nearest-neighbour spacing.
@@ -235,8 +250,8 @@ fn marker_pass(
         })
         .collect();
     spacing.sort_unstable_by(f64::total_cmp);
-    let link = 1.3 * spacing[spacing.len() / 2];
-    let bright: Vec<usize> = (0..near.len()).filter(|&i| near[i].1 > t).collect();
+    let link = 2.0 * spacing[spacing.len() / 2];
+    let bright: Vec<usize> = (0..near.len()).filter(|&i| near[i].1 >= t).collect();
     // Connected blobs of bright points (flood fill; the neighbourhood is small).
     let mut blob = vec![usize::MAX; bright.len()];
     let mut best: Option<(f64, Vector3<f64>, usize)> = None;
@@ -258,17 +273,18 @@ fn marker_pass(
         }
         let on_rim = members
             .iter()
-            .any(|&k| (near[bright[k]].0 - centre).norm() > radius_m - link);
+            .any(|&k| (near[bright[k]].0 - centre).norm() > context - link);
         if on_rim {
             continue;
         }
         let (mut weight, mut sum) = (0.0, Vector3::zeros());
         for &k in &members {
             let (p, i) = near[bright[k]];
-            weight += i - t;
-            sum += p * (i - t);
+            weight += i - t + 1.0;
+            sum += p * (i - t + 1.0);
         }
-        if weight > 0.0 && best.is_none_or(|b| weight > b.0) {
+        let within = weight > 0.0 && (sum / weight - centre).norm() <= radius_m;
+        if within && best.is_none_or(|b| weight > b.0) {
             best = Some((weight, sum / weight, members.len()));
         }
     }
