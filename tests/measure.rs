@@ -114,7 +114,10 @@ fn issue6_markers_a_known_distance_apart_are_measured_to_a_centimetre() {
     assert_bad_input(&["measure", c, "--a", "50,50,50", "--b", &b], "--a");
     let ground = pick(&markers[1], 0.25);
     assert_bad_input(&["measure", c, "--a", &a, "--b", &ground], "--b");
-    assert_bad_input(&["measure", c, "--a", &a, "--b", &b, "--radius", "0"], "--radius");
+    assert_bad_input(
+        &["measure", c, "--a", &a, "--b", &b, "--radius", "0"],
+        "--radius",
+    );
     let missing = dir.path().join("missing.ply");
     assert_bad_input(
         &["measure", missing.to_str().unwrap(), "--a", &a, "--b", &b],
