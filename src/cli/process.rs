@@ -25,6 +25,8 @@ use crate::rig::rigfile::Mode;
 
 /// Every this many rectified pixels (rows and columns) a frame adds a point to the map.
 const MAP_STEP_PX: usize = 4;
+/// A frame's free-space rays are cast through the map this many frames later.
+const CARVE_DELAY_FRAMES: usize = 45;
 /// Every this many map points of a frame casts a free-space ray.
 const CARVE_EVERY: usize = 8;
 /// Points with a larger depth standard deviation stay out of the map (m).
@@ -232,13 +234,17 @@ impl Args {
                 });
                 let mapper = scope.spawn(move || {
                     let mut octree = octree;
-                    let mut rays: Rays = Vec::new();
+                    let mut rays: std::collections::VecDeque<(
+                        nalgebra::Vector3<f64>,
+                        Vec<nalgebra::Vector3<f64>>,
+                    )> = std::collections::VecDeque::new();
                     let mut ms = 0.0;
                     for (points, eye) in map_rx {
                         let t_map = Instant::now();
-                        // Free-space rays, kept for the end (so that rays before and after a fish
-                        // see through it): a subsample, each stopped three standard deviations
-                        // (along the ray) short of its point.
+                        // Free-space rays, cast CARVE_DELAY_FRAMES frames later (so that rays
+                        // before a fish came and after it left both see through it): a
+                        // subsample, each stopped three standard deviations (along the ray)
+                        // short of its point.
                         let ends: Vec<nalgebra::Vector3<f64>> = points
                             .iter()
                             .step_by(CARVE_EVERY)
@@ -249,11 +255,16 @@ impl Args {
                                 p.p_in_world - dir * (3.0 * var.max(0.0).sqrt())
                             })
                             .collect();
-                        rays.push((eye, ends));
+                        rays.push_back((eye, ends));
                         octree.insert(&points, eye);
+                        if rays.len() > CARVE_DELAY_FRAMES
+                            && let Some((eye, ends)) = rays.pop_front()
+                        {
+                            octree.carve(eye, &ends, octree.params().leaf_size_m);
+                        }
                         ms += t_map.elapsed().as_secs_f64() * 1e3;
                     }
-                    (octree, rays, ms)
+                    (octree, rays.into_iter().collect::<Rays>(), ms)
                 });
                 for loaded in frame_rx {
                     let (t_ns, images) = loaded.map_err(|e| bad_input(&e.path, &e.kind))?;
@@ -307,15 +318,17 @@ impl Args {
             }
             Ok(())
         })?;
-        // The map: carve with every frame's rays, prune, the fused cloud at the finest level,
+        // The map: carve with the last frames' rays, prune, the fused cloud at the finest level,
         // the mesh one level coarser.
         let t_map = Instant::now();
         let margin = octree.params().leaf_size_m;
         octree.carve_frames(&rays, margin);
         drop(rays);
-        // Leaves seen in fewer than three frames are mismatches, marine snow or passing fish.
+        // Leaves seen in fewer than ten frames are mismatches, marine snow, passing fish, or the
+        // tails of the depth noise (a surface 1.3 cm noisy in depth spreads over three 1 cm
+        // layers; the outer ones gather few, biased observations).
         octree.prune(&PruneParams {
-            min_count: 3,
+            min_count: 10,
             max_miss_ratio: 0.5,
             ..PruneParams::default()
         });
