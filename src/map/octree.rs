@@ -289,7 +289,13 @@ type LeafMap = HashMap<u64, Leaf, BuildHasherDefault<KeyHasher>>;
 pub struct Octree {
     params: OctreeParams,
     leaves: LeafMap,
+    /// Keys of the occupied blocks of `BLOCK_LEVELS` levels above the leaves (8 cm at 1 cm
+    /// leaves), so free-space rays skip empty water a block at a time.
+    blocks: CellMap<u64, u32>,
 }
+
+/// Levels between a leaf and its block (a block is `2^3` leaves on a side).
+const BLOCK_LEVELS: u32 = 3;
 
 /// Spread the low 21 bits of `v` to every third bit.
 fn spread(v: u64) -> u64 {
@@ -351,6 +357,7 @@ impl Octree {
         Ok(Self {
             params,
             leaves: LeafMap::default(),
+            blocks: CellMap::default(),
         })
     }
 
@@ -446,7 +453,11 @@ impl Octree {
             } else {
                 Vector3::zeros()
             };
-            let leaf = self.leaves.entry(morton_encode(cell)).or_default();
+            let key = morton_encode(cell);
+            let leaf = self.leaves.entry(key).or_insert_with(|| {
+                *self.blocks.entry(key >> (3 * BLOCK_LEVELS)).or_insert(0) += 1;
+                Leaf::default()
+            });
             let a = [
                 info[(0, 0)],
                 info[(0, 1)],
@@ -510,7 +521,16 @@ impl Octree {
         n
     }
 
-    /// The existing leaves the rays pass through (once per ray each), in ray order.
+    fn rebuild_blocks(&mut self) {
+        let mut blocks = CellMap::default();
+        for key in self.leaves.keys() {
+            *blocks.entry(key >> (3 * BLOCK_LEVELS)).or_insert(0u32) += 1;
+        }
+        self.blocks = blocks;
+    }
+
+    /// The existing leaves the rays pass through (once per ray each), in ray order. The ray is
+    /// sampled every leaf size; in a block without leaves it jumps to the block's far side.
     fn seen_through(
         &self,
         eye_in_world: &Vector3<f64>,
@@ -520,6 +540,8 @@ impl Octree {
         // Leaf-sized steps: a ray crossing a leaf's corner for less than that may skip it (a
         // miss not counted, never a false one).
         let step = self.params.leaf_size_m;
+        let block_m = step * f64::from(1u32 << BLOCK_LEVELS);
+        let half = f64::from(1u32 << (self.params.depth - 1));
         let mut keys = Vec::new();
         for end in ends {
             let ray = end - eye_in_world;
@@ -531,13 +553,37 @@ impl Octree {
             let mut last = None;
             let mut s = 0.5 * step;
             while s < length {
-                if let Some(cell) = self.cell_of(&(eye_in_world + dir * s)) {
-                    let key = morton_encode(cell);
-                    if last != Some(key) {
-                        last = Some(key);
-                        if self.leaves.contains_key(&key) {
-                            keys.push(key);
-                        }
+                let p = eye_in_world + dir * s;
+                let Some(cell) = self.cell_of(&p) else {
+                    s += step;
+                    continue;
+                };
+                let key = morton_encode(cell);
+                if !self.blocks.contains_key(&(key >> (3 * BLOCK_LEVELS))) {
+                    // Jump past the empty block: the smallest distance to its far faces,
+                    // then on by the same phase of leaf steps.
+                    let mut exit = f64::INFINITY;
+                    for k in 0..3 {
+                        let first = (cell[k] >> BLOCK_LEVELS) << BLOCK_LEVELS;
+                        let lo = (f64::from(first) - half) * step + self.params.center_m[k];
+                        let hi = lo + block_m;
+                        let t = if dir[k] > 1e-12 {
+                            (hi - p[k]) / dir[k]
+                        } else if dir[k] < -1e-12 {
+                            (lo - p[k]) / dir[k]
+                        } else {
+                            f64::INFINITY
+                        };
+                        exit = exit.min(t);
+                    }
+                    let jump = ((exit / step).floor()).max(0.0) * step;
+                    s += jump + step;
+                    continue;
+                }
+                if last != Some(key) {
+                    last = Some(key);
+                    if self.leaves.contains_key(&key) {
+                        keys.push(key);
                     }
                 }
                 s += step;
@@ -598,6 +644,7 @@ impl Octree {
         for key in &remove {
             self.leaves.remove(key);
         }
+        self.rebuild_blocks();
         PruneStats {
             removed: remove.len(),
             kept: self.leaves.len(),
@@ -823,7 +870,13 @@ impl Octree {
                 return Err(bad(format!("leaf key {key} appears twice")));
             }
         }
-        Ok(Self { params, leaves })
+        let mut tree = Self {
+            params,
+            leaves,
+            blocks: CellMap::default(),
+        };
+        tree.rebuild_blocks();
+        Ok(tree)
     }
 
     /// Write the octree to `path` atomically (module docs for the format).
@@ -1079,6 +1132,67 @@ mod tests {
         assert_eq!(before - tree.len(), 36, "the fish's 36 leaves go");
         assert!(points.iter().all(|p| p.p_in_world.z.abs() < 0.01));
         assert_eq!(points.len(), 1600, "the floor stays");
+    }
+
+    #[test]
+    fn block_skipping_rays_see_the_same_leaves_as_plain_stepping() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(3);
+        let mut tree = Octree::new(OctreeParams::default()).unwrap();
+        // Sparse clumps of leaves in a 1 m box.
+        let mut pts = Vec::new();
+        for _ in 0..40 {
+            let c = Vector3::new(
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.5..0.5),
+                rng.random_range(0.0..0.6),
+            );
+            for _ in 0..30 {
+                let d = Vector3::new(
+                    rng.random_range(-0.03..0.03),
+                    rng.random_range(-0.03..0.03),
+                    rng.random_range(-0.03..0.03),
+                );
+                let p = c + d;
+                pts.push(point(p.x, p.y, p.z, 0.003));
+            }
+        }
+        tree.insert(&pts, Vector3::new(0.0, 0.0, 1.6));
+        let eye = Vector3::new(0.05, -0.02, 1.6);
+        let ends: Vec<Vector3<f64>> = (0..2000)
+            .map(|_| {
+                Vector3::new(
+                    rng.random_range(-0.7..0.7),
+                    rng.random_range(-0.7..0.7),
+                    rng.random_range(-0.1..0.2),
+                )
+            })
+            .collect();
+        // The slow reference: a lookup at every step.
+        let step = tree.params.leaf_size_m;
+        let mut reference = Vec::new();
+        for end in &ends {
+            let ray = end - eye;
+            let length = ray.norm() - 0.01;
+            let dir = ray / ray.norm();
+            let mut last = None;
+            let mut s = 0.5 * step;
+            while s < length {
+                if let Some(cell) = tree.cell_of(&(eye + dir * s)) {
+                    let key = morton_encode(cell);
+                    if last != Some(key) {
+                        last = Some(key);
+                        if tree.leaves.contains_key(&key) {
+                            reference.push(key);
+                        }
+                    }
+                }
+                s += step;
+            }
+        }
+        let fast = tree.seen_through(&eye, &ends, 0.01);
+        assert!(reference.len() > 100, "{} hits", reference.len());
+        assert_eq!(fast, reference);
     }
 
     #[test]
