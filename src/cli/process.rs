@@ -348,7 +348,9 @@ impl Args {
         let mesh = extract_mesh(
             &octree,
             octree.finest_level().saturating_sub(1),
-            &MeshParams::default(),
+            // A kernel of 1.5 cells rather than 2: fewer bridges across occlusion gaps (on
+            // the default dive 1.3 cm from the seabed instead of 1.9, 10 % fewer triangles).
+            &MeshParams { radius_cells: 1.5 },
         )?;
         mesh.write_ply(&self.out.join("mesh.ply"))?;
         let mesh_ms = t_mesh.elapsed().as_secs_f64() * 1e3;
