@@ -397,6 +397,7 @@ impl Octree {
     pub fn memory_bytes(&self) -> usize {
         std::mem::size_of::<Self>()
             + self.leaves.capacity() * (std::mem::size_of::<(u64, Leaf)>() + 1)
+            + self.blocks.capacity() * (std::mem::size_of::<(u64, u32)>() + 1)
     }
 
     /// The finest cell of `p`, `None` outside the volume.
