@@ -51,7 +51,7 @@ use crate::track::klt::{KltParams, Pyramid, track};
 /// Gravity in the world frame (z up; the world is gravity-aligned whenever an accelerometer
 /// aids the odometry: it starts at the ground truth's pose or the accelerometer's level).
 fn gravity_in_world() -> Vector3<f64> {
-    Vector3::new(0.0, 0.0, -crate::sim::imu::GRAVITY_M_S2)
+    Vector3::new(0.0, 0.0, -crate::imu::GRAVITY_M_S2)
 }
 
 /// Weight of each new gravity measurement in the low-passed one.
@@ -357,14 +357,6 @@ impl StereoOdometry {
         world_from_pred: &Isometry3<f64>,
         prev_tracked: bool,
     ) -> Vec<Vector2<f64>> {
-        if !self.params.predict_tracks {
-            return kf
-                .points
-                .iter()
-                .zip(&kf.last_seen)
-                .map(|(p, s)| s - p.1)
-                .collect();
-        }
         let (from, from_pixels): (Isometry3<f64>, &[Vector2<f64>]) = if prev_tracked {
             (*world_from_prev, &kf.last_seen)
         } else {
@@ -458,7 +450,7 @@ impl StereoOdometry {
         let Some(g) = self.measured_gravity() else {
             return;
         };
-        let norm = crate::sim::imu::GRAVITY_M_S2;
+        let norm = crate::imu::GRAVITY_M_S2;
         if (g.norm() - norm).abs() > 0.05 * norm {
             return;
         }
@@ -559,7 +551,9 @@ impl StereoOdometry {
         &self,
         kf: &Keyframe,
         next: &Pyramid,
-        predicted: Vec<Vector2<f64>>,
+        world_from_prev: &Isometry3<f64>,
+        world_from_pred: &Isometry3<f64>,
+        prev_tracked: bool,
     ) -> Vec<Vector2<f64>> {
         let last: Vec<Vector2<f64>> = kf
             .points
@@ -567,7 +561,11 @@ impl StereoOdometry {
             .zip(&kf.last_seen)
             .map(|(p, s)| s - p.1)
             .collect();
-        if !self.params.predict_tracks || predicted == last {
+        if !self.params.predict_tracks {
+            return last;
+        }
+        let predicted = self.guesses(kf, world_from_prev, world_from_pred, prev_tracked);
+        if predicted == last {
             return last;
         }
         let step = (kf.points.len() / PROBE_FEATURES).max(1);
@@ -595,7 +593,7 @@ impl StereoOdometry {
     /// Images that do not match the calibration.
     pub fn push(&mut self, t_ns: i64, images: &[GrayImage]) -> Result<FrameStatus, PipelineError> {
         let start = Instant::now();
-        let rectified = images
+        let mut rectified = images
             .iter()
             .enumerate()
             .map(|(i, img)| self.rect.remap(self.rect.cameras()[i], img))
@@ -649,7 +647,9 @@ impl StereoOdometry {
             let guesses = self.choose_guesses(
                 kf,
                 &pyramid,
-                self.guesses(kf, &world_from_prev, &world_from_pred, prev_tracked),
+                &world_from_prev,
+                &world_from_pred,
+                prev_tracked,
             );
             let tracks = track(
                 &kf.pyramid,
@@ -767,7 +767,6 @@ impl StereoOdometry {
             }
         }
         let t4 = Instant::now();
-        self.last_frame = Some((disparity.clone(), rectified[0].clone()));
         let features = if new_keyframe {
             good_features(pyramid.base(), &self.params.features, &[])
         } else {
@@ -806,7 +805,8 @@ impl StereoOdometry {
             self.keyframe = Some(Keyframe {
                 t_ns,
                 pyramid,
-                disparity,
+                // Keyframes are a few frames in ten: the copy is paid only for them.
+                disparity: disparity.clone(),
                 world_from_rect: self.world_from_rect,
                 points,
                 points_in_rect,
@@ -817,6 +817,7 @@ impl StereoOdometry {
         } else if let (Some(kf), Some(last)) = (self.keyframe.as_mut(), seen) {
             kf.last_seen = last;
         }
+        self.last_frame = Some((disparity, rectified.swap_remove(0)));
         // Keep the rotation unit through long chains of products.
         self.world_from_rect.rotation =
             UnitQuaternion::new_normalize(self.world_from_rect.rotation.into_inner());

@@ -286,6 +286,14 @@ mod tests {
         }
     }
 
+    /// `pose` moved by `(w, dt)` under the solver's left perturbation.
+    fn left_perturbed(pose: &Isometry3<f64>, d: &Vector6<f64>) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::from(pose.translation.vector + Vector3::new(d[3], d[4], d[5])),
+            UnitQuaternion::from_scaled_axis(Vector3::new(d[0], d[1], d[2])) * pose.rotation,
+        )
+    }
+
     #[test]
     fn jacobian_matches_central_differences() {
         let pose = Isometry3::new(Vector3::new(0.2, -0.1, 0.3), Vector3::new(0.4, -0.2, 0.9));
@@ -300,14 +308,7 @@ mod tests {
         for k in 0..6 {
             let mut d = Vector6::zeros();
             d[k] = h;
-            let moved = |s: f64| {
-                let dd = d * s;
-                Isometry3::from_parts(
-                    Translation3::from(pose.translation.vector + Vector3::new(dd[3], dd[4], dd[5])),
-                    UnitQuaternion::from_scaled_axis(Vector3::new(dd[0], dd[1], dd[2]))
-                        * pose.rotation,
-                )
-            };
+            let moved = |s: f64| left_perturbed(&pose, &(d * s));
             let fd = (residual(&moved(1.0), &p) - residual(&moved(-1.0), &p)) / (2.0 * h);
             assert!(
                 (fd - j.column(k)).norm() < 1e-8,
@@ -385,14 +386,7 @@ mod tests {
         for k in 0..6 {
             let mut d = Vector6::zeros();
             d[k] = h;
-            let moved = |s: f64| {
-                let dd = d * s;
-                Isometry3::from_parts(
-                    Translation3::from(pose.translation.vector + Vector3::new(dd[3], dd[4], dd[5])),
-                    UnitQuaternion::from_scaled_axis(Vector3::new(dd[0], dd[1], dd[2]))
-                        * pose.rotation,
-                )
-            };
+            let moved = |s: f64| left_perturbed(&pose, &(d * s));
             let fd = (prior.residual(&moved(1.0)) - prior.residual(&moved(-1.0))) / (2.0 * h);
             assert!(
                 (fd - j.column(k)).norm() < 1e-8,

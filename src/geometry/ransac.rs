@@ -102,16 +102,8 @@ pub fn ransac_rigid(
     params: &RansacParams,
     rng: &mut impl Rng,
 ) -> Result<RansacFit, RansacError> {
-    let n = pairs.len();
-    let needed = params.min_inliers.max(3);
-    if n < needed {
-        return Err(RansacError::TooFew { pairs: n, needed });
-    }
-    let mut best: Option<(Isometry3<f64>, usize, f64)> = None;
-    let mut limit = params.max_iterations;
-    let mut it = 0;
-    while it < limit {
-        it += 1;
+    consensus(pairs, params, 3, rng, |pairs, rng| {
+        let n = pairs.len();
         let i = rng.random_range(0..n);
         let mut j = rng.random_range(0..n - 1);
         if j >= i {
@@ -125,7 +117,32 @@ pub fn ransac_rigid(
         }
         let a = [pairs[i].p_in_a, pairs[j].p_in_a, pairs[k].p_in_a];
         let b = [pairs[i].p_in_b, pairs[j].p_in_b, pairs[k].p_in_b];
-        let Ok(model) = absolute_orientation(&a, &b, None) else {
+        absolute_orientation(&a, &b, None).ok()
+    })
+}
+
+/// The hypothesise-and-verify loop shared by both samplers: draw a model from `sample_size`
+/// pairs with `hypothesis`, count its inliers, keep the best (ties to the lower cost), and stop
+/// once `confidence` says an all-inlier sample has been drawn (`w^sample_size` per draw); then
+/// refit the winner on its inliers.
+fn consensus<R: Rng>(
+    pairs: &[PointPair],
+    params: &RansacParams,
+    sample_size: i32,
+    rng: &mut R,
+    mut hypothesis: impl FnMut(&[PointPair], &mut R) -> Option<Isometry3<f64>>,
+) -> Result<RansacFit, RansacError> {
+    let n = pairs.len();
+    let needed = params.min_inliers.max(3);
+    if n < needed {
+        return Err(RansacError::TooFew { pairs: n, needed });
+    }
+    let mut best: Option<(Isometry3<f64>, usize, f64)> = None;
+    let mut limit = params.max_iterations;
+    let mut it = 0;
+    while it < limit {
+        it += 1;
+        let Some(model) = hypothesis(pairs, rng) else {
             continue;
         };
         let (_, count, cost) = classify(&model, pairs, params.chi2_threshold);
@@ -135,7 +152,7 @@ pub fn ransac_rigid(
         {
             best = Some((model, count, cost));
             let w = count as f64 / n as f64;
-            let denom = (1.0 - w.powi(3)).ln();
+            let denom = (1.0 - w.powi(sample_size)).ln();
             if denom < 0.0 {
                 let needed_its = ((1.0 - params.confidence).ln() / denom).ceil();
                 limit = limit.min(needed_its.max(1.0) as usize);
@@ -202,36 +219,13 @@ pub fn ransac_with_rotation(
     params: &RansacParams,
     rng: &mut impl Rng,
 ) -> Result<RansacFit, RansacError> {
-    let n = pairs.len();
-    let needed = params.min_inliers.max(3);
-    if n < needed {
-        return Err(RansacError::TooFew { pairs: n, needed });
-    }
-    let mut best: Option<(Isometry3<f64>, usize, f64)> = None;
-    let mut limit = params.max_iterations;
-    let mut it = 0;
-    while it < limit {
-        it += 1;
-        let p = &pairs[rng.random_range(0..n)];
-        let model = Isometry3::from_parts(
+    consensus(pairs, params, 1, rng, |pairs, rng| {
+        let p = &pairs[rng.random_range(0..pairs.len())];
+        Some(Isometry3::from_parts(
             nalgebra::Translation3::from(p.p_in_b - rotation * p.p_in_a),
             *rotation,
-        );
-        let (_, count, cost) = classify(&model, pairs, params.chi2_threshold);
-        if best
-            .as_ref()
-            .is_none_or(|(_, c, s)| count > *c || (count == *c && cost < *s))
-        {
-            best = Some((model, count, cost));
-            let w = count as f64 / n as f64;
-            let denom = (1.0 - w).ln();
-            if denom < 0.0 {
-                let needed_its = ((1.0 - params.confidence).ln() / denom).ceil();
-                limit = limit.min(needed_its.max(1.0) as usize);
-            }
-        }
-    }
-    finish(best, pairs, params, needed, it)
+        ))
+    })
 }
 
 #[cfg(test)]

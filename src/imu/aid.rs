@@ -202,7 +202,7 @@ impl InertialAid {
                     .iter()
                     .fold(Vector3::zeros(), |acc, s| acc + s.accel_m_s2)
                     / within.len() as f64;
-                if (mean.norm() - 9.81).abs() > 0.03 * 9.81 {
+                if (mean.norm() - super::GRAVITY_M_S2).abs() > 0.03 * super::GRAVITY_M_S2 {
                     return None;
                 }
                 // The specific force points up: rotate the body's "up" onto world z.

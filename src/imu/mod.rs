@@ -6,6 +6,9 @@
 //! Frames: samples are in the IMU (or orientation sensor) frame `S`; the calibration's
 //! `body_from_imu` maps them into the body. Clocks: `t_imu = t_cam + time_offset_ns`.
 
+/// Standard gravity (m/s²); the world frame has z up, so gravity is `(0, 0, -GRAVITY_M_S2)`.
+pub const GRAVITY_M_S2: f64 = 9.81;
+
 pub mod aid;
 pub mod bias;
 pub mod orientation;

@@ -92,21 +92,7 @@ pub fn surface_error(points: &[Vector3<f64>], truth: &PlyMesh) -> Result<Surface
     if points.is_empty() {
         return Err(MapError::EmptyCloud);
     }
-    if truth.triangles.is_empty() {
-        return Err(MapError::BadSurface {
-            reason: "no triangles".into(),
-        });
-    }
-    let vertices: Vec<parry3d::math::Vector> = truth
-        .vertices
-        .iter()
-        .map(|v| parry3d::math::Vector::new(v.x, v.y, v.z))
-        .collect();
-    let mesh =
-        TriMesh::new(vertices, truth.triangles.clone()).map_err(|e| MapError::BadSurface {
-            reason: e.to_string(),
-        })?;
-    let mut d = distances(points, &mesh);
+    let mut d = surface_distances(points, truth)?;
     d.sort_unstable_by(f64::total_cmp);
     let n = d.len();
     let median_m = if n % 2 == 1 {
@@ -122,16 +108,6 @@ pub fn surface_error(points: &[Vector3<f64>], truth: &PlyMesh) -> Result<Surface
         max_m: d[n - 1],
         count: n,
     })
-}
-
-fn distances(points: &[Vector3<f64>], mesh: &TriMesh) -> Vec<f64> {
-    points
-        .par_iter()
-        .map(|p| {
-            let q = parry3d::math::Vector::new(p.x as f32, p.y as f32, p.z as f32);
-            f64::from(mesh.distance_to_local_point(q, false))
-        })
-        .collect()
 }
 
 /// The distance of each point to the surface `truth` (m), in the order of `points`.
@@ -153,7 +129,13 @@ pub fn surface_distances(points: &[Vector3<f64>], truth: &PlyMesh) -> Result<Vec
         TriMesh::new(vertices, truth.triangles.clone()).map_err(|e| MapError::BadSurface {
             reason: e.to_string(),
         })?;
-    Ok(distances(points, &mesh))
+    Ok(points
+        .par_iter()
+        .map(|p| {
+            let q = parry3d::math::Vector::new(p.x as f32, p.y as f32, p.z as f32);
+            f64::from(mesh.distance_to_local_point(q, false))
+        })
+        .collect())
 }
 
 /// The distance between two picked points, each snapped to its nearest cloud point.

@@ -17,8 +17,7 @@ use super::motion::DiverMotion;
 use crate::io::euroc::OrientationSample;
 use crate::rig::{ImuCalibration, ImuKind};
 
-/// Standard gravity in the world frame (z up).
-pub const GRAVITY_M_S2: f64 = 9.81;
+pub use crate::imu::GRAVITY_M_S2;
 
 /// One 6-DOF sample with the true biases at its time.
 #[derive(Debug, Clone, Copy, PartialEq)]
