@@ -32,6 +32,7 @@ use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::eval::align::Similarity;
 use crate::eval::formats::{PoseMatrix, Trajectory, TrajectoryFormat, TrajectoryPose};
 use crate::eval::{Alignment, EvalParams, evaluate};
 use crate::geometry::lm::{LmParams, PointPair, RotationPrior, refine_with_prior};
@@ -898,6 +899,10 @@ pub struct AteSummary {
     pub rpe_rot_deg: f64,
     pub path_length_m: f64,
     pub ate_percent_of_path: f64,
+    /// The SE(3) alignment of the estimate's world frame onto the ground truth's, as the ATE
+    /// applies it: map points carry over with it for errors against a true surface.
+    #[serde(skip)]
+    pub truth_from_estimate: Similarity,
 }
 
 fn as_trajectory(poses: &[StampedPose]) -> Trajectory {
@@ -947,5 +952,6 @@ pub fn ate_se3(truth: &[StampedPose], estimate: &[StampedPose]) -> Option<AteSum
         } else {
             f64::NAN
         },
+        truth_from_estimate: e.alignment,
     })
 }

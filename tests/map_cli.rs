@@ -80,6 +80,24 @@ fn mesh_writes_ply_obj_and_points_with_json() {
             .any(|l| l.starts_with("f ") && l.contains("//"))
     );
 
+    // A wider kernel reaches further past the patch's border: more triangles.
+    let with_radius = |r: &str| {
+        let out = dir.path().join(format!("mesh_r{r}.ply"));
+        json(&reefmap(&[
+            "mesh",
+            map,
+            "--radius",
+            r,
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ]))["triangles"]
+            .as_u64()
+            .unwrap()
+    };
+    let (narrow, wide) = (with_radius("1"), with_radius("3"));
+    assert!(narrow > 300 && wide > narrow, "{narrow} {wide}");
+
     let cloud = dir.path().join("cloud.ply");
     let vc = json(&reefmap(&[
         "mesh",
@@ -127,6 +145,10 @@ fn bad_map_files_and_flags_exit_2_with_one_line() {
         vec!["mesh", map, "--level", "17", "--out", out],
         vec!["mesh", map, "--out", "m.stl"],
         vec!["mesh", map, "--points", "--out", "c.obj"],
+        vec!["mesh", map, "--radius", "0", "--out", out],
+        vec!["mesh", map, "--radius", "-1", "--out", out],
+        vec!["mesh", map, "--radius", "nan", "--out", out],
+        vec!["mesh", map, "--radius", "2", "--points", "--out", out],
     ] {
         let o = reefmap(&args);
         assert_eq!(o.status.code(), Some(2), "{args:?}");

@@ -55,15 +55,16 @@ fn simulated_trinocular_dive_is_tracked() {
     }
     assert!(v["points"].as_u64().unwrap() > 1000);
     assert!(v["mesh_triangles"].as_u64().unwrap() > 1000);
-    // The map lies on the true seabed (4 mm and 8 mm measured on this dive).
+    // The map lies on the true seabed, at the bounds (after the trajectory's SE(3)
+    // alignment: 4.6 mm and 4.6 mm measured on this dive).
     let surface = v["surface_error_mean_m"].as_f64().unwrap();
     assert!(
-        surface < 0.015,
+        surface < 0.010,
         "cloud {surface} m from the true surface on average"
     );
     let mesh = v["mesh_surface_error_mean_m"].as_f64().unwrap();
     assert!(
-        mesh < 0.02,
+        mesh < 0.015,
         "mesh {mesh} m from the true surface on average"
     );
     let percent = v["ate_percent_of_path"].as_f64().unwrap();

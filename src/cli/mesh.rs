@@ -1,4 +1,4 @@
-//! `reefmap mesh MAP [--level L] --out FILE [--points] [--json]`: a mesh (surface nets, see
+//! `reefmap mesh MAP [--level L] [--radius CELLS] --out FILE [--points] [--json]`: a mesh (surface nets, see
 //! [`crate::map::mesh`]) or, with `--points`, the fused point cloud with normals, from a saved
 //! `map.octree` at level `L` (0 = root; default the finest). `.ply` gives binary little-endian
 //! PLY, `.obj` Wavefront OBJ (meshes only).
@@ -26,6 +26,10 @@ pub struct Args {
     /// Output file: `.ply` or `.obj`.
     #[arg(long)]
     pub out: PathBuf,
+    /// Kernel radius of the mesh's signed distance, in cells of the level: larger closes more
+    /// holes, smaller keeps more relief. Default 1.5, as `reefmap process` uses.
+    #[arg(long, value_name = "CELLS")]
+    pub radius: Option<f64>,
     /// Write the fused point cloud (with normals) instead of a mesh.
     #[arg(long)]
     pub points: bool,
@@ -83,6 +87,18 @@ impl Args {
                 octree.finest_level()
             )));
         }
+        let params = MeshParams {
+            radius_cells: self.radius.unwrap_or(MeshParams::default().radius_cells),
+        };
+        if !(params.radius_cells.is_finite() && params.radius_cells > 0.0) {
+            return Err(bad_argument(format!(
+                "--radius {}: the kernel radius must be a positive number of cells",
+                params.radius_cells
+            )));
+        }
+        if self.points && self.radius.is_some() {
+            return Err(bad_argument("--radius applies to meshes, not to --points"));
+        }
         let start = Instant::now();
         let report = if self.points {
             let cloud = octree.points_at_level(level)?;
@@ -100,7 +116,7 @@ impl Args {
                 ms,
             }
         } else {
-            let mesh = extract_mesh(&octree, level, &MeshParams::default())?;
+            let mesh = extract_mesh(&octree, level, &params)?;
             let ms = start.elapsed().as_secs_f64() * 1e3;
             match format {
                 Format::Ply => mesh.write_ply(&self.out),

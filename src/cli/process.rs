@@ -84,7 +84,8 @@ struct Summary {
     stage_ms: ProcessMs,
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     ate: Option<AteSummary>,
-    /// Mean distance of `cloud.ply` to `truth/seabed.ply` (m), and of `mesh.ply`'s vertices.
+    /// Mean and 95th-percentile distance of `cloud.ply` to `truth/seabed.ply` (m), and of
+    /// `mesh.ply`'s vertices, after the trajectory's SE(3) alignment.
     #[serde(skip_serializing_if = "Option::is_none")]
     surface_error_mean_m: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -348,19 +349,20 @@ impl Args {
         let mesh = extract_mesh(
             &octree,
             octree.finest_level().saturating_sub(1),
-            // A kernel of 1.5 cells rather than 2: fewer bridges across occlusion gaps (on
-            // the default dive 1.3 cm from the seabed instead of 1.9, 10 % fewer triangles).
-            &MeshParams { radius_cells: 1.5 },
+            &MeshParams::default(),
         )?;
         mesh.write_ply(&self.out.join("mesh.ply"))?;
         let mesh_ms = t_mesh.elapsed().as_secs_f64() * 1e3;
-        // Against the simulator's true surface, when the input has one (the world frames agree:
-        // the odometry starts at the ground truth's pose).
+        let ate = truth.as_ref().and_then(|t| ate_se3(t, &vo.body_poses));
+        // Against the simulator's true surface, when the input has one: the map's points carried
+        // into the truth's world frame by the trajectory's SE(3) alignment, as the ATE aligns.
         let seabed = rec.root.join("..").join("truth").join("seabed.ply");
-        let (cloud_error, mesh_error) = if truth.is_some() && seabed.exists() {
+        let (cloud_error, mesh_error) = if let (Some(a), true) = (ate, seabed.exists()) {
             let truth_mesh = read_mesh_ply(&seabed).map_err(|e| bad_input(&seabed, e))?;
             let as_f64 = |v: &[nalgebra::Vector3<f32>]| -> Vec<nalgebra::Vector3<f64>> {
-                v.iter().map(|p| p.cast::<f64>()).collect()
+                v.iter()
+                    .map(|p| a.truth_from_estimate.apply(&p.cast::<f64>()))
+                    .collect()
             };
             (
                 surface_error(&as_f64(&positions), &truth_mesh).ok(),
@@ -391,7 +393,7 @@ impl Args {
                 map: map_ms,
                 mesh: mesh_ms,
             },
-            ate: truth.as_ref().and_then(|t| ate_se3(t, &vo.body_poses)),
+            ate,
             surface_error_mean_m: cloud_error.map(|e| e.mean_m),
             surface_error_p95_m: cloud_error.map(|e| e.p95_m),
             mesh_surface_error_mean_m: mesh_error.map(|e| e.mean_m),

@@ -16,7 +16,7 @@
 //! surrounding cubes have vertices gives a quad, split into two triangles, wound so the face
 //! normal points along `+∇f` (right-handed, counter-clockwise seen from outside). Vertex
 //! normals and colours are the same kernel blend of the points' normals and colours at the
-//! vertex. A closed, fully sampled surface gives a closed mesh; the borders of a patch stay
+//! vertex; vertices no triangle uses are dropped. A closed, fully sampled surface gives a closed mesh; the borders of a patch stay
 //! open.
 
 use std::path::Path;
@@ -32,13 +32,15 @@ use crate::io::{obj::write_mesh_obj, ply::write_mesh_ply_with_normals};
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MeshParams {
-    /// Kernel radius of the signed distance, in cells of the level.
+    /// Kernel radius of the signed distance, in cells of the level. Larger kernels close more
+    /// holes but bridge occlusion gaps and round off relief: on the default simulated dive (level
+    /// 15, 2 cm cells) 1.5 cells gave a mesh 1.3 cm from the true seabed, 2 cells 1.9 cm.
     pub radius_cells: f64,
 }
 
 impl Default for MeshParams {
     fn default() -> Self {
-        Self { radius_cells: 2.0 }
+        Self { radius_cells: 1.5 }
     }
 }
 
@@ -298,6 +300,31 @@ pub fn mesh_from_cloud(
         }
     }
 
+    // Cubes whose quads were all cut off (a neighbour without a vertex) leave vertices that no
+    // triangle uses: dropped, keeping the order of the rest.
+    let mut remap = vec![u32::MAX; positions.len()];
+    for t in &triangles {
+        for &i in t {
+            remap[i as usize] = 0;
+        }
+    }
+    let mut used = 0u32;
+    for r in &mut remap {
+        if *r == 0 {
+            *r = used;
+            used += 1;
+        }
+    }
+    let positions: Vec<Vector3<f64>> = positions
+        .iter()
+        .zip(&remap)
+        .filter(|(_, r)| **r != u32::MAX)
+        .map(|(p, _)| *p)
+        .collect();
+    for t in &mut triangles {
+        *t = t.map(|i| remap[i as usize]);
+    }
+
     let shading: Vec<(Vector3<f32>, [u8; 3])> = positions
         .par_iter()
         .map(|p| match field.blend(p) {
@@ -344,6 +371,16 @@ mod tests {
             .all(|(&(a, b), &n)| n == 1 && edges.get(&(b, a)) == Some(&1))
     }
 
+    fn every_vertex_used(mesh: &Mesh) -> bool {
+        let mut used = vec![false; mesh.vertices.len()];
+        for t in &mesh.triangles {
+            for &i in t {
+                used[i as usize] = true;
+            }
+        }
+        used.iter().all(|&u| u) && mesh.normals.len() == used.len()
+    }
+
     fn face_normal(mesh: &Mesh, t: &[u32; 3]) -> Vector3<f32> {
         let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
         (b - a).cross(&(c - a))
@@ -380,6 +417,7 @@ mod tests {
             assert!(face_normal(&mesh, t).z > 0.0);
         }
         assert!(mesh.colors.iter().all(|c| *c == [120, 130, 140]));
+        assert!(every_vertex_used(&mesh));
     }
 
     #[test]
@@ -403,7 +441,14 @@ mod tests {
             let dir = Vector3::new(r * t.cos(), r * t.sin(), z);
             tree.insert(&[map_point(center + dir * radius)], center + dir * 2.0);
         }
-        let mesh = extract_mesh(&tree, tree.finest_level(), &MeshParams::default()).unwrap();
+        // A sphere with one point per cell on average needs a kernel of 2 cells to be closed
+        // (1.5 leaves pinholes where the points thin out).
+        let mesh = extract_mesh(
+            &tree,
+            tree.finest_level(),
+            &MeshParams { radius_cells: 2.0 },
+        )
+        .unwrap();
         assert!(mesh.triangles.len() > 1000);
         assert!(closed_and_consistent(&mesh));
         for v in &mesh.vertices {
