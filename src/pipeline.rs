@@ -24,6 +24,7 @@
 //! them when texture returns, continuous with the poses before the gap.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::Instant;
 
 use image::GrayImage;
@@ -185,13 +186,80 @@ struct Keyframe {
     last_seen: Vec<Vector2<f64>>,
 }
 
+/// The per-frame work that depends on the images alone: rectification of every camera, the
+/// (multi-baseline) disparity of the reference image, and its KLT pyramid. Cheap to clone (the
+/// remap tables are shared), so frames can be prepared on another thread ahead of the
+/// odometry: the results are the same as preparing them in line.
+#[derive(Debug, Clone)]
+pub struct FrontEnd {
+    rect: Arc<Rectification>,
+    /// (rectified camera index in the remap, direction, baseline ratio) of each partner.
+    partners: Vec<(usize, Along, f32)>,
+    disparity: DisparityParams,
+    klt_levels: usize,
+}
+
+/// One frame's images after the [`FrontEnd`].
+#[derive(Debug, Clone)]
+pub struct PreparedFrame {
+    pub t_ns: i64,
+    /// The rectified reference image.
+    pub reference: GrayImage,
+    pub disparity: DisparityMap,
+    pub pyramid: Pyramid,
+    /// Time spent: `rectify`, `disparity`, and the pyramid under `tracks`.
+    pub ms: StageMs,
+}
+
+impl FrontEnd {
+    /// Rectify, match and build the pyramid of one synchronised frame (images in the order of
+    /// the odometry's cameras).
+    ///
+    /// # Errors
+    /// Images that do not match the calibration.
+    pub fn prepare(&self, t_ns: i64, images: &[GrayImage]) -> Result<PreparedFrame, PipelineError> {
+        let start = Instant::now();
+        let mut rectified = images
+            .iter()
+            .enumerate()
+            .map(|(i, img)| self.rect.remap(self.rect.cameras()[i], img))
+            .collect::<Result<Vec<_>, _>>()?;
+        let t1 = Instant::now();
+        let partners: Vec<Partner<'_>> = self
+            .partners
+            .iter()
+            .map(|&(i, along, ratio)| Partner {
+                image: &rectified[i],
+                along,
+                ratio,
+            })
+            .collect();
+        let disparity = compute_disparity_multi(&rectified[0], &partners, &self.disparity)
+            .map_err(|e| PipelineError::Setup(e.to_string()))?;
+        let t2 = Instant::now();
+        let pyramid = Pyramid::new(&rectified[0], self.klt_levels);
+        let t3 = Instant::now();
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        Ok(PreparedFrame {
+            t_ns,
+            reference: rectified.swap_remove(0),
+            disparity,
+            pyramid,
+            ms: StageMs {
+                rectify: ms(start, t1),
+                disparity: ms(t1, t2),
+                tracks: ms(t2, t3),
+                motion: 0.0,
+            },
+        })
+    }
+}
+
 /// The running odometry.
 pub struct StereoOdometry {
     params: VoParams,
-    rect: Rectification,
+    front: FrontEnd,
     geometry: RectifiedGeometry,
-    /// (rectified camera index in the remap, direction, baseline ratio) of each partner.
-    partners: Vec<(usize, Along, f32)>,
     body_from_rect: Isometry3<f64>,
     world_from_rect: Isometry3<f64>,
     inertial: Option<InertialAid>,
@@ -279,11 +347,11 @@ impl StereoOdometry {
         let body_from_rect = rect
             .body_from_rect(cameras[0])
             .ok_or_else(|| PipelineError::Setup("no rectified reference".into()))?;
+        let (params_disparity, klt_levels) = (params.disparity.clone(), params.klt.levels);
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(params.seed),
             params,
             geometry,
-            partners,
             body_from_rect,
             world_from_rect: world_from_body * body_from_rect,
             inertial: None,
@@ -298,7 +366,12 @@ impl StereoOdometry {
             last_frame: None,
             next_id: 0,
             keyframes: 0,
-            rect,
+            front: FrontEnd {
+                rect: Arc::new(rect),
+                partners,
+                disparity: params_disparity,
+                klt_levels,
+            },
             stage_ms: StageMs::default(),
             statuses: Vec::new(),
             body_poses: Vec::new(),
@@ -588,31 +661,32 @@ impl StereoOdometry {
         if wins { predicted } else { last }
     }
 
+    /// The per-frame work that depends on the images alone, to run ahead of [`Self::push_prepared`]
+    /// on another thread.
+    pub fn front_end(&self) -> FrontEnd {
+        self.front.clone()
+    }
+
     /// Process one synchronised frame (images in the order of `cameras` given to `new`).
     ///
     /// # Errors
     /// Images that do not match the calibration.
     pub fn push(&mut self, t_ns: i64, images: &[GrayImage]) -> Result<FrameStatus, PipelineError> {
-        let start = Instant::now();
-        let mut rectified = images
-            .iter()
-            .enumerate()
-            .map(|(i, img)| self.rect.remap(self.rect.cameras()[i], img))
-            .collect::<Result<Vec<_>, _>>()?;
-        let t1 = Instant::now();
-        let partners: Vec<Partner<'_>> = self
-            .partners
-            .iter()
-            .map(|&(i, along, ratio)| Partner {
-                image: &rectified[i],
-                along,
-                ratio,
-            })
-            .collect();
-        let disparity = compute_disparity_multi(&rectified[0], &partners, &self.params.disparity)
-            .map_err(|e| PipelineError::Setup(e.to_string()))?;
+        let frame = self.front.prepare(t_ns, images)?;
+        Ok(self.push_prepared(frame))
+    }
+
+    /// Process one frame prepared by [`FrontEnd::prepare`] (of this odometry's
+    /// [`Self::front_end`]); the same result as [`Self::push`] on its images.
+    pub fn push_prepared(&mut self, frame: PreparedFrame) -> FrameStatus {
+        let PreparedFrame {
+            t_ns,
+            reference,
+            disparity,
+            pyramid,
+            ms,
+        } = frame;
         let t2 = Instant::now();
-        let pyramid = Pyramid::new(&rectified[0], self.params.klt.levels);
 
         // The predicted pose: rotation from the IMU (or the last rotation step), position from
         // the world velocity.
@@ -818,7 +892,7 @@ impl StereoOdometry {
         } else if let (Some(kf), Some(last)) = (self.keyframe.as_mut(), seen) {
             kf.last_seen = last;
         }
-        self.last_frame = Some((disparity, rectified.swap_remove(0)));
+        self.last_frame = Some((disparity, reference));
         // Keep the rotation unit through long chains of products.
         self.world_from_rect.rotation =
             UnitQuaternion::new_normalize(self.world_from_rect.rotation.into_inner());
@@ -850,16 +924,16 @@ impl StereoOdometry {
         }
         self.previous = Some((t_ns, tracked || status.keyframe));
         let t5 = Instant::now();
-        self.stage_ms.rectify += (t1 - start).as_secs_f64() * 1e3;
-        self.stage_ms.disparity += (t2 - t1).as_secs_f64() * 1e3;
-        self.stage_ms.tracks += ((t3 - t2) + (t5 - t4)).as_secs_f64() * 1e3;
+        self.stage_ms.rectify += ms.rectify;
+        self.stage_ms.disparity += ms.disparity;
+        self.stage_ms.tracks += ms.tracks + ((t3 - t2) + (t5 - t4)).as_secs_f64() * 1e3;
         self.stage_ms.motion += (t4 - t3).as_secs_f64() * 1e3;
         self.body_poses.push(StampedPose {
             t_ns,
             world_from_frame: self.world_from_rect * self.body_from_rect.inverse(),
         });
         self.statuses.push(status);
-        Ok(status)
+        status
     }
 }
 

@@ -208,9 +208,11 @@ impl Args {
         } else {
             indicatif::ProgressBar::hidden()
         };
-        // Three stages in a pipeline: a loader decodes the next frame's images, the odometry
-        // runs here, and the map fuses the last tracked frame's points; each stage keeps the
-        // order of the frames, so the results equal a serial run.
+        // Four stages in a pipeline: a loader decodes the next frames' images, the front end
+        // rectifies them, matches them and builds the pyramid (the images alone decide those),
+        // the odometry runs here, and the map fuses the last tracked frame's points; each stage
+        // keeps the order of the frames, so the results equal a serial run. (Two front ends on
+        // alternate frames kept the 2 cores busier but gave no more frames per second.)
         type Rays = Vec<(nalgebra::Vector3<f64>, Vec<nalgebra::Vector3<f64>>)>;
         let (frames, cameras) = (&frames, &cameras);
         let (octree, rays, mut map_ms) =
@@ -218,17 +220,34 @@ impl Args {
                 let (frame_tx, frame_rx) = std::sync::mpsc::sync_channel(2);
                 let (map_tx, map_rx) =
                     std::sync::mpsc::sync_channel::<(Vec<MapPoint>, nalgebra::Vector3<f64>)>(2);
+                let (image_tx, image_rx) = std::sync::mpsc::sync_channel(2);
                 let loader = scope.spawn(move || {
                     for f in frames {
-                        let loaded = f.load().map(|frame| {
-                            let images: Vec<image::GrayImage> = cameras
-                                .iter()
-                                .map(|&i| frame.images[i].to_luma8())
-                                .collect();
-                            (f.t_ns, images)
-                        });
+                        let loaded =
+                            f.load()
+                                .map_err(|e| bad_input(&e.path, &e.kind))
+                                .map(|frame| {
+                                    let images: Vec<image::GrayImage> = cameras
+                                        .iter()
+                                        .map(|&i| frame.images[i].to_luma8())
+                                        .collect();
+                                    (f.t_ns, images)
+                                });
                         let failed = loaded.is_err();
-                        if frame_tx.send(loaded).is_err() || failed {
+                        if image_tx.send(loaded).is_err() || failed {
+                            break;
+                        }
+                    }
+                });
+                let front = vo.front_end();
+                let front_end = scope.spawn(move || {
+                    for loaded in image_rx {
+                        let prepared =
+                            loaded.and_then(|(t_ns, images): (i64, Vec<image::GrayImage>)| {
+                                Ok(front.prepare(t_ns, &images)?)
+                            });
+                        let failed = prepared.is_err();
+                        if frame_tx.send(prepared).is_err() || failed {
                             break;
                         }
                     }
@@ -268,8 +287,7 @@ impl Args {
                     (octree, rays.into_iter().collect::<Rays>(), ms)
                 });
                 for loaded in frame_rx {
-                    let (t_ns, images) = loaded.map_err(|e| bad_input(&e.path, &e.kind))?;
-                    let status = vo.push(t_ns, &images)?;
+                    let status = vo.push_prepared(loaded?);
                     if !status.lost {
                         let points = vo.frame_points(MAP_STEP_PX, MAP_MAX_SIGMA_Z_M);
                         if map_tx.send((points, vo.eye_in_world())).is_err() {
@@ -282,6 +300,9 @@ impl Args {
                 loader
                     .join()
                     .map_err(|_| anyhow::anyhow!("the frame loader panicked"))?;
+                front_end
+                    .join()
+                    .map_err(|_| anyhow::anyhow!("the front end panicked"))?;
                 mapper
                     .join()
                     .map_err(|_| anyhow::anyhow!("the map thread panicked"))
