@@ -661,6 +661,19 @@ impl StereoOdometry {
         if wins { predicted } else { last }
     }
 
+    /// The rectified reference camera: focal length, principal point, first pair's baseline.
+    pub fn geometry(&self) -> RectifiedGeometry {
+        self.geometry
+    }
+
+    /// Search `n` disparities (at least 1) instead of the parameters' number.
+    #[must_use]
+    pub fn with_disparities(mut self, n: u32) -> Self {
+        self.params.disparity.num_disparities = n.max(1);
+        self.front.disparity.num_disparities = n.max(1);
+        self
+    }
+
     /// The per-frame work that depends on the images alone, to run ahead of [`Self::push_prepared`]
     /// on another thread.
     pub fn front_end(&self) -> FrontEnd {

@@ -48,7 +48,7 @@ impl Args {
             out: self.out.clone(),
             calib: None,
             mode: None,
-            max_disp: 63,
+            max_disp: None,
             no_imu: false,
             gt: None,
             // The table below replaces process's own lines.

@@ -46,9 +46,10 @@ pub struct Args {
     /// Processing mode (default: what the cameras allow).
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
-    /// Largest disparity searched (rectified pixels).
-    #[arg(long, default_value_t = 63)]
-    pub max_disp: u32,
+    /// Largest disparity searched (rectified pixels). Default from the calibration: enough
+    /// for surfaces 1 m from the reference camera (`f b / 1 m`, at least 63, at most 255).
+    #[arg(long)]
+    pub max_disp: Option<u32>,
     /// Vision only: no gyro, accelerometer or orientation sensor (the baseline).
     #[arg(long)]
     pub no_imu: bool,
@@ -182,13 +183,15 @@ impl Args {
                     .map(|q| Isometry3::from_parts(nalgebra::Translation3::identity(), q))
             })
             .unwrap_or_else(Isometry3::identity);
-        if self.max_disp == 0 {
+        if self.max_disp == Some(0) {
             return Err(bad_argument("--max-disp must be at least 1"));
         }
-        let mut params = VoParams::default();
-        params.disparity.num_disparities = self.max_disp + 1;
-        let mut vo = StereoOdometry::new(&calib, &cameras, start, params)
+        let mut vo = StereoOdometry::new(&calib, &cameras, start, VoParams::default())
             .map_err(|e| bad_input(self.calib.as_ref().unwrap_or(&self.input), e))?;
+        let max_disp = self
+            .max_disp
+            .unwrap_or_else(|| vo.geometry().default_max_disparity());
+        vo = vo.with_disparities(max_disp + 1);
         let inertial = match &aid {
             None => "none",
             Some(a) if a.has_gyro() => "gyro_accel",

@@ -15,6 +15,7 @@ use crate::rig::calib::PairOrientation;
 use crate::stereo::disparity::{Along, Partner};
 use crate::stereo::disparity::{DisparityMode, DisparityParams};
 use crate::stereo::eval::{DisparityScore, read_ground_truth, score};
+use crate::stereo::points::RectifiedGeometry;
 use crate::stereo::rectify::{Rectification, RectifyParams};
 use crate::stereo::{DisparityMap, compute_disparity_multi};
 
@@ -39,7 +40,8 @@ pub struct Args {
     /// With --rectified --third: the vertical baseline over the horizontal one.
     #[arg(long, default_value_t = 1.0)]
     pub third_ratio: f32,
-    /// Largest disparity searched (with --rectified); the range is min-disp..=max-disp.
+    /// Largest disparity searched (needed with --rectified; with --calib the default covers
+    /// surfaces 1 m away: `f b / 1 m`, within 63..=255); the range is min-disp..=max-disp.
     #[arg(long)]
     pub max_disp: Option<u32>,
     /// Smallest disparity searched.
@@ -108,16 +110,8 @@ impl Args {
                 "give either --calib FILE or --rectified --max-disp N",
             ));
         }
-        let max_disp = match (self.max_disp, &self.calib) {
-            (Some(m), _) => m,
-            (None, Some(_)) => 63,
-            (None, None) => return Err(bad_argument("--rectified needs --max-disp N")),
-        };
-        if i64::from(max_disp) < i64::from(self.min_disp) {
-            return Err(bad_argument(format!(
-                "--max-disp {max_disp} is below --min-disp {}",
-                self.min_disp
-            )));
+        if self.max_disp.is_none() && self.calib.is_none() {
+            return Err(bad_argument("--rectified needs --max-disp N"));
         }
         if self.repeat == 0 {
             return Err(bad_argument("--repeat must be at least 1"));
@@ -143,7 +137,7 @@ impl Args {
             }
         }
         // Rectify with the calibration, or take the images as they are.
-        let (reference, partner_images, layout) = match &self.calib {
+        let (auto_max_disp, reference, partner_images, layout) = match &self.calib {
             Some(calib_path) => {
                 let calib = Calibration::from_yaml_file(calib_path)
                     .map_err(|e| bad_input(calib_path, e))?;
@@ -205,7 +199,15 @@ impl Args {
                     .collect();
                 let mut rectified = rectified.into_iter();
                 let reference = rectified.next().unwrap_or_default();
+                let cam = rect.camera();
+                let geometry = RectifiedGeometry {
+                    focal_px: cam.fx,
+                    cx: cam.cx,
+                    cy: cam.cy,
+                    baseline_m: b0,
+                };
                 (
+                    geometry.default_max_disparity(),
                     reference,
                     rectified.collect::<Vec<_>>(),
                     layout
@@ -228,9 +230,16 @@ impl Args {
                     }
                     layout.push((1, Along::Y, self.third_ratio));
                 }
-                (reference, rest, layout)
+                (63, reference, rest, layout)
             }
         };
+        let max_disp = self.max_disp.unwrap_or(auto_max_disp);
+        if i64::from(max_disp) < i64::from(self.min_disp) {
+            return Err(bad_argument(format!(
+                "--max-disp {max_disp} is below --min-disp {}",
+                self.min_disp
+            )));
+        }
         let partners: Vec<Partner<'_>> = layout
             .iter()
             .map(|&(i, along, ratio)| Partner {

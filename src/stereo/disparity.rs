@@ -113,6 +113,8 @@ pub enum DisparityError {
     WindowTooLarge { window_radius: u32, max: u32 },
     #[error("num_disparities must be at least 1, got {num_disparities}")]
     NoDisparities { num_disparities: u32 },
+    #[error("refine_radius {refine_radius} is above the largest supported, {max}")]
+    RefineTooLarge { refine_radius: u32, max: u32 },
     #[error("{0}")]
     Quality(String),
     #[error("{0}")]
@@ -188,6 +190,9 @@ pub const MAX_WINDOW_RADIUS: u32 = 7;
 
 /// Rows per parallel band.
 const BAND_ROWS: usize = 32;
+
+/// The largest refinement radius: candidate indices are kept as `u16`.
+const MAX_REFINE_RADIUS: u32 = 1000;
 
 /// Window sums over `(2r+1)²` for rows `y0..y1` of a `w x h` image and `n` candidates (the
 /// window clipped at the image borders, the same for every candidate of a pixel, so costs stay
@@ -555,7 +560,20 @@ fn refine(
         .for_each(|(dst, (y0, y1))| {
             let rows = y1 - y0;
             let costs = band_costs(w, h, r, y0, y1, n_c, &diff);
+            // The first minimum over the candidates, a whole row at a time (cost planes read
+            // in order, the comparison vectorised).
+            let (mut best_row, mut cb_row) = (vec![u16::MAX; w], vec![0u16; w]);
             for y in y0..y1 {
+                best_row.fill(u16::MAX);
+                cb_row.fill(0);
+                for c in 0..n_c {
+                    let plane = &costs[(c * rows + y - y0) * w..(c * rows + y - y0 + 1) * w];
+                    for ((b, k), &v) in best_row.iter_mut().zip(cb_row.iter_mut()).zip(plane) {
+                        let better = v < *b;
+                        *b = if better { v } else { *b };
+                        *k = if better { c as u16 } else { *k };
+                    }
+                }
                 let crow = &coarse[(y / 2).min(ch - 1) * cw..];
                 for x in 0..w {
                     if !crow[(x / 2).min(cw - 1)].is_finite() {
@@ -563,14 +581,7 @@ fn refine(
                     }
                     let base = (y - y0) * w + x;
                     let cost = |c: usize| costs[c * rows * w + base];
-                    let (mut best, mut cb) = (u16::MAX, 0);
-                    for c in 0..n_c {
-                        let v = cost(c);
-                        if v < best {
-                            best = v;
-                            cb = c;
-                        }
-                    }
+                    let (best, cb) = (best_row[x], usize::from(cb_row[x]));
                     let (hyp, kb) = (cb / n_o, cb % n_o);
                     let d = hypotheses[hyp][y * w + x] + kb as i32 - rr;
                     let inside = match along {
@@ -730,6 +741,12 @@ pub fn block_match_multi(
     if params.num_disparities == 0 {
         return Err(DisparityError::NoDisparities {
             num_disparities: params.num_disparities,
+        });
+    }
+    if params.refine_radius > MAX_REFINE_RADIUS {
+        return Err(DisparityError::RefineTooLarge {
+            refine_radius: params.refine_radius,
+            max: MAX_REFINE_RADIUS,
         });
     }
     let radius = params

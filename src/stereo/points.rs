@@ -43,6 +43,23 @@ pub struct RectifiedGeometry {
     pub baseline_m: f64,
 }
 
+impl RectifiedGeometry {
+    /// The default largest disparity to search: that of a surface [`NEAREST_SURFACE_M`] from
+    /// the reference camera, `f b / Z`, rounded up to one less than a multiple of 16 (the
+    /// pyramid halves the range at each level), within 63..=255.
+    pub fn default_max_disparity(&self) -> u32 {
+        let d = (self.focal_px * self.baseline_m / NEAREST_SURFACE_M).ceil();
+        if !d.is_finite() {
+            return 63;
+        }
+        ((d.clamp(0.0, 255.0) as u32 + 1).next_multiple_of(16) - 1).clamp(63, 255)
+    }
+}
+
+/// The nearest surface the default disparity range covers (m): a diver keeps the reef 1-3 m
+/// away, a robot in a room or a car sees little nearer.
+pub const NEAREST_SURFACE_M: f64 = 1.0;
+
 /// A triangulated point in the rectified reference camera, with its covariance.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StereoPoint {
@@ -134,6 +151,27 @@ mod tests {
     use rand::SeedableRng;
     use rand::rngs::ChaCha8Rng;
     use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn default_disparity_range_covers_a_surface_1_m_away() {
+        let g = |focal_px, baseline_m| RectifiedGeometry {
+            focal_px,
+            cx: 0.0,
+            cy: 0.0,
+            baseline_m,
+        };
+        // AQUASENSOR V1 (58 px at 1 m) and EuRoC (50 px) keep the floor of 63.
+        assert_eq!(g(580.0, 0.1).default_max_disparity(), 63);
+        assert_eq!(g(458.0, 0.11).default_max_disparity(), 63);
+        // AQUASENSOR V2: 1080 px x 12 cm = 130 px at 1 m.
+        assert_eq!(g(1080.0, 0.12).default_max_disparity(), 143);
+        assert_eq!(g(1000.0, 0.143).default_max_disparity(), 143);
+        assert_eq!(g(1000.0, 0.1431).default_max_disparity(), 159);
+        // A car's wide baseline is capped; degenerate geometry falls back to the floor.
+        assert_eq!(g(718.0, 0.54).default_max_disparity(), 255);
+        assert_eq!(g(f64::NAN, 0.1).default_max_disparity(), 63);
+        assert_eq!(g(500.0, -0.1).default_max_disparity(), 63);
+    }
 
     const G: RectifiedGeometry = RectifiedGeometry {
         focal_px: 580.0,
