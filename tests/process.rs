@@ -165,3 +165,42 @@ fn the_imu_carries_the_trajectory_through_blank_water_and_a_knock() {
     );
     assert!(imu["gyro_bias_rad_s"].is_array());
 }
+
+/// The AQUASENSOR V2 rig end to end: a colour stereo pair at 1024x768 and 15 Hz with a 3-DOF
+/// orientation sensor. Its disparities (130 px at 1 m) are beyond the V1 rig's 63: the range
+/// comes from the calibration (22 % of path with 63, 0.12 % measured with the default).
+#[test]
+fn the_v2_stereo_rig_with_its_orientation_sensor_is_tracked() {
+    let dir = tempfile::tempdir().unwrap();
+    let (dive, out) = (dir.path().join("dive"), dir.path().join("out"));
+    let o = reefmap(&[
+        "simulate",
+        "--rig",
+        "aquasensor-v2",
+        "--out",
+        dive.to_str().unwrap(),
+        "--seconds",
+        "2",
+        "--seed",
+        "3",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = reefmap(&[
+        "process",
+        dive.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    eprintln!("{v}");
+    assert_eq!(v["frames"], 30);
+    assert_eq!(v["mode"], "stereo");
+    assert_eq!(v["inertial"], "orientation");
+    assert_eq!(v["tracking_lost_frames"], 0);
+    assert!(v["gyro_bias_rad_s"].is_null());
+    let percent = v["ate_percent_of_path"].as_f64().unwrap();
+    assert!(percent < 1.0, "ATE {percent} % of path");
+}
