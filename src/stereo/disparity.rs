@@ -265,11 +265,128 @@ fn bands(h: usize) -> Vec<(usize, usize)> {
         .collect()
 }
 
-/// Sum over the partners of the absolute differences of row `y` of the reference against each
-/// partner read at disparity `shift(x)` times its ratio, along its epipolar direction (linear
-/// interpolation for fractional positions).
+/// The disparity each pixel of a row is read at: one for the whole row, or a per-pixel
+/// prediction plus an offset.
+#[derive(Clone, Copy)]
+enum Shift<'a> {
+    Row(i32),
+    PerPixel(&'a [i32], i32),
+}
+
+impl Shift<'_> {
+    #[inline]
+    fn at(&self, x: usize) -> i32 {
+        match *self {
+            Shift::Row(d) => d,
+            Shift::PerPixel(p, delta) => p[x] + delta,
+        }
+    }
+
+    /// The next run `[x, end)` of equal shifts, and that shift.
+    #[inline]
+    fn run(&self, x: usize, w: usize) -> (usize, i32) {
+        match *self {
+            Shift::Row(d) => (w, d),
+            Shift::PerPixel(p, delta) => {
+                let v = p[x];
+                let len = p[x..w].iter().position(|&q| q != v).unwrap_or(w - x);
+                (x + len, v + delta)
+            }
+        }
+    }
+}
+
+/// `out[i] += min(|a[i] - b[i]|, truncate)`: contiguous slices, vectorised.
 #[inline]
-fn diff_row(
+fn add_abs_diff(out: &mut [u16], a: &[u8], b: &[u8], truncate: u16) {
+    for ((o, &p), &q) in out.iter_mut().zip(a).zip(b) {
+        *o += u16::from(p.abs_diff(q)).min(truncate);
+    }
+}
+
+/// Sum over the partners of the absolute differences of row `y` of the reference against each
+/// partner read at disparity `shift` times its ratio, along its epipolar direction (linear
+/// interpolation for fractional positions). Integer ratios read runs of equal shifts as
+/// contiguous slices (the predictions of the finer levels come in runs of at least 2 pixels).
+#[inline]
+fn diff_row(reference: &Plane, partners: &[PartnerPlane], y: usize, out: &mut [u16], shift: Shift) {
+    let (w, h) = (reference.w, reference.h);
+    let l = &reference.px[y * w..(y + 1) * w];
+    let (truncate, outside) = if partners.len() > 1 {
+        (TRUNCATE_MULTI, TRUNCATE_MULTI)
+    } else {
+        (u16::MAX, OUT_OF_IMAGE)
+    };
+    out.fill(0);
+    for p in partners {
+        let px = &p.plane.px;
+        match (p.along, p.ratio == 1.0) {
+            (Along::X, true) => {
+                let row = &px[y * w..(y + 1) * w];
+                let mut a = 0;
+                while a < w {
+                    let (b, s) = shift.run(a, w);
+                    // x - s inside the row: x in [s, w + s).
+                    let lo = (a as i64).max(i64::from(s)).min(b as i64) as usize;
+                    let hi = (b as i64).min(w as i64 + i64::from(s)).max(lo as i64) as usize;
+                    let (before, rest) = out[a..b].split_at_mut(lo - a);
+                    for o in before.iter_mut().chain(rest[hi - lo..].iter_mut()) {
+                        *o += outside;
+                    }
+                    if hi > lo {
+                        let (r0, r1) = (
+                            (lo as i64 - i64::from(s)) as usize,
+                            (hi as i64 - i64::from(s)) as usize,
+                        );
+                        add_abs_diff(&mut out[lo..hi], &l[lo..hi], &row[r0..r1], truncate);
+                    }
+                    a = b;
+                }
+            }
+            (Along::Y, true) => {
+                let mut a = 0;
+                while a < w {
+                    let (b, s) = shift.run(a, w);
+                    let yr = y as i64 - i64::from(s);
+                    if yr >= 0 && (yr as usize) < h {
+                        let row = &px[yr as usize * w..(yr as usize + 1) * w];
+                        add_abs_diff(&mut out[a..b], &l[a..b], &row[a..b], truncate);
+                    } else {
+                        for o in &mut out[a..b] {
+                            *o += outside;
+                        }
+                    }
+                    a = b;
+                }
+            }
+            (along, false) => {
+                for (x, o) in out.iter_mut().enumerate() {
+                    let t = shift.at(x) as f32 * p.ratio;
+                    let (pos, limit) = match along {
+                        Along::X => (x as f32 - t, w),
+                        Along::Y => (y as f32 - t, h),
+                    };
+                    let i0 = pos.floor();
+                    if i0 < 0.0 || i0 as usize + 1 >= limit {
+                        *o += outside;
+                        continue;
+                    }
+                    let (i0, f) = (i0 as usize, pos - i0);
+                    let (a, b) = match along {
+                        Along::X => (px[y * w + i0], px[y * w + i0 + 1]),
+                        Along::Y => (px[i0 * w + x], px[(i0 + 1) * w + x]),
+                    };
+                    let v = f32::from(a) + f * (f32::from(b) - f32::from(a));
+                    *o += ((f32::from(l[x]) - v).abs().round() as u16).min(truncate);
+                }
+            }
+        }
+    }
+}
+
+/// The per-pixel form of [`diff_row`]: the reference its runs are tested against.
+#[cfg(test)]
+fn diff_row_reference(
     reference: &Plane,
     partners: &[PartnerPlane],
     y: usize,
@@ -354,7 +471,7 @@ fn full_search(
     let (w, h) = (left.w, left.h);
     let r = params.window_radius as usize;
     let diff = |k: usize, y: usize, out: &mut [u16]| {
-        diff_row(left, partners, y, out, |_| d_min + k as i32)
+        diff_row(left, partners, y, out, Shift::Row(d_min + k as i32))
     };
     // The whole (small) volume, [k][y][x]: the right-to-left search reads it diagonally.
     let parts: Vec<Vec<u16>> = bands(h)
@@ -380,8 +497,9 @@ fn full_search(
         &volume
     } else {
         let one = &partners[..1];
-        let diff1 =
-            |k: usize, y: usize, out: &mut [u16]| diff_row(left, one, y, out, |_| d_min + k as i32);
+        let diff1 = |k: usize, y: usize, out: &mut [u16]| {
+            diff_row(left, one, y, out, Shift::Row(d_min + k as i32))
+        };
         let parts: Vec<Vec<u16>> = bands(h)
             .into_par_iter()
             .map(|(y0, y1)| band_costs(w, h, r, y0, y1, n_d, &diff1))
@@ -552,7 +670,7 @@ fn refine(
     let diff = |c: usize, y: usize, out: &mut [u16]| {
         let (hyp, delta) = (c / n_o, (c % n_o) as i32 - rr);
         let p = &hypotheses[hyp][y * w..(y + 1) * w];
-        diff_row(left, partners, y, out, |x| p[x] + delta);
+        diff_row(left, partners, y, out, Shift::PerPixel(p, delta));
     };
     let mut out = vec![f32::INFINITY; w * h];
     out.par_chunks_mut(BAND_ROWS * w)
@@ -1000,6 +1118,77 @@ pub(crate) mod tests {
             a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
             b.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn diff_row_runs_equal_the_per_pixel_reference() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (w, h) = (53, 29);
+        let mut plane = || Plane {
+            w,
+            h,
+            px: (0..w * h).map(|_| rng.random_range(0..=255u8)).collect(),
+        };
+        let reference = plane();
+        let (right, below) = (plane(), plane());
+        let layouts: Vec<Vec<PartnerPlane>> = [
+            vec![(Along::X, 1.0)],
+            vec![(Along::Y, 1.0)],
+            vec![(Along::X, 1.0), (Along::Y, 1.0)],
+            vec![(Along::X, 1.0), (Along::Y, 1.5)],
+            vec![(Along::X, 0.75)],
+        ]
+        .iter()
+        .map(|l| {
+            l.iter()
+                .map(|&(along, ratio)| PartnerPlane {
+                    plane: if along == Along::X {
+                        right.clone()
+                    } else {
+                        below.clone()
+                    },
+                    along,
+                    ratio,
+                })
+                .collect()
+        })
+        .collect();
+        // Per-pixel predictions in runs of 1 to 9 pixels, some far outside the image.
+        let mut predictions = Vec::new();
+        for _ in 0..40 {
+            let mut p = Vec::with_capacity(w);
+            while p.len() < w {
+                let v = rng.random_range(-70..70);
+                for _ in 0..rng.random_range(1..10) {
+                    p.push(v);
+                }
+            }
+            p.truncate(w);
+            predictions.push(p);
+        }
+        let (mut fast, mut slow) = (vec![0u16; w], vec![0u16; w]);
+        for partners in &layouts {
+            for y in [0, 1, 7, h / 2, h - 2, h - 1] {
+                for d in [-60, -3, 0, 1, 5, 17, 52, 53, 60] {
+                    diff_row(&reference, partners, y, &mut fast, Shift::Row(d));
+                    diff_row_reference(&reference, partners, y, &mut slow, |_| d);
+                    assert_eq!(fast, slow, "row {y}, d {d}");
+                }
+                for p in &predictions {
+                    for delta in [-2, 0, 2] {
+                        diff_row(
+                            &reference,
+                            partners,
+                            y,
+                            &mut fast,
+                            Shift::PerPixel(p, delta),
+                        );
+                        diff_row_reference(&reference, partners, y, &mut slow, |x| p[x] + delta);
+                        assert_eq!(fast, slow, "row {y}, delta {delta}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
