@@ -1,7 +1,8 @@
 //! Good features to track (Shi and Tomasi, "Good features to track", CVPR 1994): the smaller
 //! eigenvalue of the structure tensor `G = sum_w [gx² gx gy; gx gy gy²]` over a window, kept
-//! where it is a local maximum above `quality_level` times the image's best, at least
-//! `min_distance_px` apart (OpenCV `goodFeaturesToTrack`). Spatial bucketing: the image is cut
+//! where it is a local maximum above `quality_level` times a robust best (the local maximum at
+//! rank `max_features / 4`: OpenCV `goodFeaturesToTrack` takes the single best, which a few
+//! bright snowflakes would set), at least `min_distance_px` apart. Spatial bucketing: the image is cut
 //! into `buckets_x x buckets_y` cells, each of which may take its share of the features first,
 //! so that a strongly textured coral head cannot take every feature and leave the sand without.
 
@@ -15,7 +16,7 @@ use super::ImageF32;
 #[serde(default, deny_unknown_fields)]
 pub struct FeatureParams {
     pub max_features: usize,
-    /// Relative to the strongest corner's score.
+    /// Relative to the score of the corner at rank `max_features / 4`.
     pub quality_level: f32,
     pub min_distance_px: f32,
     /// Half width of the structure-tensor window.
@@ -98,18 +99,13 @@ pub fn good_features(
         return Vec::new();
     }
     let score = min_eigen_map(img, params.block_radius);
-    let best = score.iter().copied().fold(0.0f32, f32::max);
-    if best <= 0.0 {
-        return Vec::new();
-    }
-    let threshold = params.quality_level * best;
     let b = params.border_px.max(params.block_radius + 2);
-    // Local maxima above the threshold.
+    // Local maxima.
     let mut candidates: Vec<(f32, usize, usize)> = Vec::new();
     for y in b..h - b {
         for x in b..w - b {
             let s = score[y * w + x];
-            if s < threshold {
+            if s <= 0.0 {
                 continue;
             }
             let is_max =
@@ -121,6 +117,16 @@ pub fn good_features(
     }
     // Strongest first; ties broken by position so the order is deterministic.
     candidates.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.2.cmp(&b.2)).then(a.1.cmp(&b.1)));
+    // The quality threshold is relative to a robust "strongest": the corner at rank
+    // `max_features / 4`, not the single best, which in turbid water is a lamp-lit snowflake a
+    // hundred times brighter than the reef's texture.
+    let Some(&(best, _, _)) =
+        candidates.get((params.max_features / 4).min(candidates.len().saturating_sub(1)))
+    else {
+        return Vec::new();
+    };
+    let threshold = params.quality_level * best;
+    candidates.retain(|c| c.0 >= threshold);
     let cell = params.min_distance_px.max(1.0);
     let (gw, gh) = (
         (w as f32 / cell).ceil() as usize + 1,
@@ -230,6 +236,41 @@ mod tests {
         assert!(
             right * 3 > f.len(),
             "{right} of {} features on the weak half",
+            f.len()
+        );
+    }
+
+    #[test]
+    fn a_few_bright_specks_do_not_blind_the_detector_to_faint_texture() {
+        // Turbid water: the reef's texture at a twentieth of its contrast, and thirty lamp-lit
+        // snowflakes (5 px discs, far brighter corners than any of the texture's).
+        let (w, h) = (320, 240);
+        let mut img = textured(w, h, 4);
+        for v in &mut img.data {
+            *v = 100.0 + 0.05 * *v;
+        }
+        let specks: Vec<(usize, usize)> = (0..30)
+            .map(|k| (20 + (k * 97) % 280, 20 + (k * 53) % 200))
+            .collect();
+        for &(cx, cy) in &specks {
+            for y in cy - 2..=cy + 2 {
+                for x in cx - 2..=cx + 2 {
+                    img.data[y * w + x] = 250.0;
+                }
+            }
+        }
+        let f = good_features(&img, &FeatureParams::default(), &[]);
+        let on_texture = f
+            .iter()
+            .filter(|f| {
+                specks
+                    .iter()
+                    .all(|&(x, y)| (f.pixel - Vector2::new(x as f64, y as f64)).norm() > 6.0)
+            })
+            .count();
+        assert!(
+            on_texture > 400,
+            "{on_texture} of {} features on the texture",
             f.len()
         );
     }
