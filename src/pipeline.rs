@@ -48,7 +48,8 @@ use crate::stereo::points::{ErrorModel, RectifiedGeometry};
 use crate::stereo::rectify::{Rectification, RectifyError, RectifyParams};
 use crate::stereo::{DisparityMap, compute_disparity_multi};
 use crate::track::features::{FeatureParams, good_features};
-use crate::track::klt::{KltParams, Pyramid, track};
+use crate::track::klt::{KltParams, PointTemplates, Pyramid, templates, track_with};
+use rayon::prelude::*;
 
 /// Gravity in the world frame (z up; the world is gravity-aligned whenever an accelerometer
 /// aids the odometry: it starts at the ground truth's pose or the accelerometer's level).
@@ -177,6 +178,8 @@ pub enum PipelineError {
 struct Keyframe {
     t_ns: i64,
     pyramid: Pyramid,
+    /// Each feature's KLT templates in `pyramid`, computed once for every frame tracked from it.
+    templates: Vec<PointTemplates>,
     disparity: DisparityMap,
     world_from_rect: Isometry3<f64>,
     /// Features in the keyframe, and where each was last seen.
@@ -647,7 +650,16 @@ impl StereoOdometry {
         let points: Vec<(u64, Vector2<f64>)> = probe.iter().map(|&i| kf.points[i]).collect();
         let score = |g: &[Vector2<f64>]| {
             let sub: Vec<Vector2<f64>> = probe.iter().map(|&i| g[i]).collect();
-            track(&kf.pyramid, next, &points, Some(&sub), &self.params.klt).len()
+            let templates: Vec<&PointTemplates> = probe.iter().map(|&i| &kf.templates[i]).collect();
+            track_with(
+                &kf.pyramid,
+                &templates,
+                next,
+                &points,
+                Some(&sub),
+                &self.params.klt,
+            )
+            .len()
         };
         let (from_last, from_predicted) = (score(&last), score(&predicted));
         // The inertial prediction is trusted on ties; the constant-velocity one (no IMU) only
@@ -739,8 +751,10 @@ impl StereoOdometry {
                 &world_from_pred,
                 prev_tracked,
             );
-            let tracks = track(
+            let templates: Vec<&PointTemplates> = kf.templates.iter().collect();
+            let tracks = track_with(
                 &kf.pyramid,
+                &templates,
                 &pyramid,
                 &kf.points,
                 Some(&guesses),
@@ -890,9 +904,14 @@ impl StereoOdometry {
                 aid.commit_bias(elapsed);
                 self.last_bias_commit_ns = Some(t_ns);
             }
+            let templates = points
+                .par_iter()
+                .map(|&(_, p)| templates(&pyramid, p, &self.params.klt))
+                .collect();
             self.keyframe = Some(Keyframe {
                 t_ns,
                 pyramid,
+                templates,
                 // Keyframes are a few frames in ten: the copy is paid only for them.
                 disparity: disparity.clone(),
                 world_from_rect: self.world_from_rect,

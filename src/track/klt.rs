@@ -159,6 +159,33 @@ pub struct Track {
     pub fb_error_px: f32,
 }
 
+/// The template side of one point at one level of the previous pyramid: its window, the
+/// window's gradients and the inverse of their structure tensor. It depends on the previous
+/// image alone, so a keyframe's points compute it once for every frame tracked from it.
+#[derive(Debug, Clone)]
+struct Template {
+    values: Vec<f32>,
+    grad: Vec<(f32, f32)>,
+    inv: Matrix2<f32>,
+}
+
+/// The templates of one point at every level of a pyramid (`None` where the window is
+/// untextured or leaves the image): see [`templates`] and [`track_with`].
+#[derive(Debug, Clone)]
+pub struct PointTemplates {
+    levels: Vec<Option<Template>>,
+}
+
+/// The templates of the point `p` in `prev`, for [`track_with`].
+pub fn templates(prev: &Pyramid, p: Vector2<f64>, params: &KltParams) -> PointTemplates {
+    let top = prev.levels.len().min(params.levels + 1);
+    PointTemplates {
+        levels: (0..top)
+            .map(|level| template_at(&prev.levels[level], p, level, params))
+            .collect(),
+    }
+}
+
 /// Track `p` from `prev` into `next` starting from the displacement `guess`: the end point and
 /// its residual, or `None` (untextured window, left the image, did not converge).
 pub fn track_point(
@@ -168,29 +195,35 @@ pub fn track_point(
     guess: Vector2<f64>,
     params: &KltParams,
 ) -> Option<(Vector2<f64>, f32)> {
-    let top = prev
+    track_point_from(&templates(prev, p, params), next, p, guess, params)
+}
+
+/// [`track_point`] with the point's templates computed beforehand.
+fn track_point_from(
+    templates: &PointTemplates,
+    next: &Pyramid,
+    p: Vector2<f64>,
+    guess: Vector2<f64>,
+    params: &KltParams,
+) -> Option<(Vector2<f64>, f32)> {
+    let top = templates
         .levels
         .len()
         .min(next.levels.len())
-        .min(params.levels + 1)
-        - 1;
+        .min(params.levels + 1);
+    if top == 0 {
+        return None;
+    }
+    let top = top - 1;
     let r = params.window_radius as isize;
     let n = ((2 * r + 1) * (2 * r + 1)) as usize;
     let mut g = guess.cast::<f32>() / (1u32 << top) as f32;
-    let mut template = vec![0.0f32; n];
-    let mut grad = vec![(0.0f32, 0.0f32); n];
+    let mut moved = vec![0.0f32; n];
     let mut residual = 0.0;
     for level in (0..=top).rev() {
-        let step = refine_level(
-            &prev.levels[level],
-            &next.levels[level],
-            p,
-            g,
-            level,
-            params,
-            &mut template,
-            &mut grad,
-        );
+        let step = templates.levels[level]
+            .as_ref()
+            .and_then(|t| iterate(&next.levels[level], t, p, g, level, params, &mut moved));
         match (step, level) {
             (Some((v, res)), _) => {
                 residual = res;
@@ -243,31 +276,22 @@ fn window(img: &ImageF32, cx: f32, cy: f32, r: isize, out: &mut [f32]) -> bool {
     true
 }
 
-/// Gauss-Newton refinement of the displacement at one level: the step `v` added to the guess
-/// `g` (both in this level's pixels) and the final mean absolute residual.
-#[allow(clippy::too_many_arguments)]
-fn refine_level(
-    a: &Level,
-    b: &Level,
-    p: Vector2<f64>,
-    g: Vector2<f32>,
-    level: usize,
-    params: &KltParams,
-    template: &mut [f32],
-    grad: &mut [(f32, f32)],
-) -> Option<(Vector2<f32>, f32)> {
+/// The template of `p` at one level of the previous pyramid (`p` in full-resolution pixels).
+fn template_at(a: &Level, p: Vector2<f64>, level: usize, params: &KltParams) -> Option<Template> {
     let r = params.window_radius as isize;
-    let n = template.len();
+    let n = ((2 * r + 1) * (2 * r + 1)) as usize;
     let scale = (1u32 << level) as f32;
     let pl = Vector2::new(p.x as f32 / scale, p.y as f32 / scale);
+    let mut values = vec![0.0f32; n];
     let mut gx = vec![0.0f32; n];
     let mut gy = vec![0.0f32; n];
-    if !window(&a.img, pl.x, pl.y, r, template)
+    if !window(&a.img, pl.x, pl.y, r, &mut values)
         || !window(&a.gx, pl.x, pl.y, r, &mut gx)
         || !window(&a.gy, pl.x, pl.y, r, &mut gy)
     {
         return None;
     }
+    let mut grad = vec![(0.0f32, 0.0f32); n];
     let mut gm = Matrix2::<f32>::zeros();
     for k in 0..n {
         let (ix, iy) = (gx[k], gy[k]);
@@ -283,23 +307,40 @@ fn refine_level(
         return None;
     }
     let inv = gm.try_inverse()?;
+    Some(Template { values, grad, inv })
+}
+
+/// Gauss-Newton refinement of the displacement at one level: the step `v` added to the guess
+/// `g` (both in this level's pixels) and the final mean absolute residual.
+fn iterate(
+    b: &Level,
+    t: &Template,
+    p: Vector2<f64>,
+    g: Vector2<f32>,
+    level: usize,
+    params: &KltParams,
+    moved: &mut [f32],
+) -> Option<(Vector2<f32>, f32)> {
+    let r = params.window_radius as isize;
+    let n = t.values.len();
+    let scale = (1u32 << level) as f32;
+    let pl = Vector2::new(p.x as f32 / scale, p.y as f32 / scale);
     let mut v = Vector2::<f32>::zeros();
     let mut residual = f32::INFINITY;
-    let mut moved = vec![0.0f32; n];
     for _ in 0..params.max_iterations {
-        if !window(&b.img, pl.x + g.x + v.x, pl.y + g.y + v.y, r, &mut moved) {
+        if !window(&b.img, pl.x + g.x + v.x, pl.y + g.y + v.y, r, moved) {
             return None;
         }
         let mut bvec = Vector2::<f32>::zeros();
         let mut abs_sum = 0.0;
-        for k in 0..n {
-            let e = template[k] - moved[k];
+        for ((&tv, &mv), &(ix, iy)) in t.values.iter().zip(moved.iter()).zip(&t.grad) {
+            let e = tv - mv;
             abs_sum += e.abs();
-            bvec.x += e * grad[k].0;
-            bvec.y += e * grad[k].1;
+            bvec.x += e * ix;
+            bvec.y += e * iy;
         }
         residual = abs_sum / n as f32;
-        let step = inv * bvec;
+        let step = t.inv * bvec;
         v += step;
         if !(v.x.is_finite() && v.y.is_finite()) {
             return None;
@@ -321,14 +362,33 @@ pub fn track(
     guesses: Option<&[Vector2<f64>]>,
     params: &KltParams,
 ) -> Vec<Track> {
+    let templates: Vec<PointTemplates> = points
+        .par_iter()
+        .map(|&(_, p)| templates(prev, p, params))
+        .collect();
+    let refs: Vec<&PointTemplates> = templates.iter().collect();
+    track_with(prev, &refs, next, points, guesses, params)
+}
+
+/// [`track`] with each point's templates in `prev` computed beforehand ([`templates`]; a
+/// keyframe's serve every frame tracked from it): the same tracks.
+pub fn track_with(
+    prev: &Pyramid,
+    templates: &[&PointTemplates],
+    next: &Pyramid,
+    points: &[(u64, Vector2<f64>)],
+    guesses: Option<&[Vector2<f64>]>,
+    params: &KltParams,
+) -> Vec<Track> {
     points
         .par_iter()
+        .zip(templates)
         .enumerate()
-        .filter_map(|(i, &(id, p))| {
+        .filter_map(|(i, (&(id, p), t))| {
             let guess = guesses
                 .and_then(|g| g.get(i).copied())
                 .unwrap_or_else(Vector2::zeros);
-            let (to, residual) = track_point(prev, next, p, guess, params)?;
+            let (to, residual) = track_point_from(t, next, p, guess, params)?;
             if residual > params.max_residual {
                 return None;
             }
@@ -387,6 +447,36 @@ mod tests {
             .collect();
         errs.sort_by(f64::total_cmp);
         (errs[errs.len() / 2], tracks.len(), points.len())
+    }
+
+    #[test]
+    fn templates_computed_once_serve_every_next_frame() {
+        // One previous frame, two next frames (moved by different amounts): the templates of
+        // the previous frame's points, computed once, give the tracks `track` gives for each.
+        let (a, b1) = shifted_pair(320, 240, 2.3, -1.2, 5);
+        let (_, b2) = shifted_pair(320, 240, -4.6, 3.1, 5);
+        let prev = Pyramid::new(&a, 3);
+        let params = KltParams::default();
+        let feats = good_features(prev.base(), &FeatureParams::default(), &[]);
+        let points: Vec<(u64, Vector2<f64>)> = feats
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (i as u64, f.pixel))
+            .collect();
+        let cached: Vec<PointTemplates> = points
+            .iter()
+            .map(|&(_, p)| templates(&prev, p, &params))
+            .collect();
+        let refs: Vec<&PointTemplates> = cached.iter().collect();
+        for b in [&b1, &b2] {
+            let next = Pyramid::new(b, 3);
+            let fresh = track(&prev, &next, &points, None, &params);
+            assert!(fresh.len() > 100, "{} tracks", fresh.len());
+            assert_eq!(
+                track_with(&prev, &refs, &next, &points, None, &params),
+                fresh
+            );
+        }
     }
 
     #[test]
