@@ -31,6 +31,7 @@ use image::GrayImage;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::eval::align::Similarity;
@@ -49,7 +50,6 @@ use crate::stereo::rectify::{Rectification, RectifyError, RectifyParams};
 use crate::stereo::{DisparityMap, compute_disparity_multi};
 use crate::track::features::{FeatureParams, good_features};
 use crate::track::klt::{KltParams, PointTemplates, Pyramid, templates, track_with};
-use rayon::prelude::*;
 
 /// Gravity in the world frame (z up; the world is gravity-aligned whenever an accelerometer
 /// aids the odometry: it starts at the ground truth's pose or the accelerometer's level).

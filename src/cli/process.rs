@@ -191,7 +191,7 @@ impl Args {
         let max_disp = self
             .max_disp
             .unwrap_or_else(|| vo.geometry().default_max_disparity());
-        vo = vo.with_disparities(max_disp + 1);
+        vo = vo.with_disparities(max_disp.saturating_add(1));
         let inertial = match &aid {
             None => "none",
             Some(a) if a.has_gyro() => "gyro_accel",
