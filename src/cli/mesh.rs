@@ -1,7 +1,8 @@
-//! `reefmap mesh MAP [--level L] [--radius CELLS] --out FILE [--points] [--json]`: a mesh (surface nets, see
-//! [`crate::map::mesh`]) or, with `--points`, the fused point cloud with normals, from a saved
-//! `map.octree` at level `L` (0 = root; default the finest). `.ply` gives binary little-endian
-//! PLY, `.obj` Wavefront OBJ (meshes only).
+//! `reefmap mesh MAP [--level L] [--radius CELLS] --out FILE [--points] [--json]`: a mesh
+//! (surface nets, see [`crate::map::mesh`]; kernel radius `CELLS`, default 1.5) or, with
+//! `--points`, the fused point cloud with normals, from a saved `map.octree` at level `L`
+//! (0 = root; default the finest). `.ply` gives binary little-endian PLY, `.obj` Wavefront OBJ
+//! (meshes only).
 //!
 //! With `--json`, one object on stdout: `vertices` (points with `--points`), `triangles`,
 //! `level`, `cell_size_m`, `ms` (reading the level and meshing, without file I/O).

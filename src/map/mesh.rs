@@ -16,8 +16,8 @@
 //! surrounding cubes have vertices gives a quad, split into two triangles, wound so the face
 //! normal points along `+∇f` (right-handed, counter-clockwise seen from outside). Vertex
 //! normals and colours are the same kernel blend of the points' normals and colours at the
-//! vertex; vertices no triangle uses are dropped. A closed, fully sampled surface gives a closed mesh; the borders of a patch stay
-//! open.
+//! vertex; vertices no triangle uses are dropped. A closed, fully sampled surface gives a
+//! closed mesh; the borders of a patch stay open.
 
 use std::path::Path;
 

@@ -2,9 +2,10 @@
 //! eigenvalue of the structure tensor `G = sum_w [gx² gx gy; gx gy gy²]` over a window, kept
 //! where it is a local maximum above `quality_level` times a robust best (the local maximum at
 //! rank `max_features / 4`: OpenCV `goodFeaturesToTrack` takes the single best, which a few
-//! bright snowflakes would set), at least `min_distance_px` apart. Spatial bucketing: the image is cut
-//! into `buckets_x x buckets_y` cells, each of which may take its share of the features first,
-//! so that a strongly textured coral head cannot take every feature and leave the sand without.
+//! bright snowflakes would set), at least `min_distance_px` apart. Spatial bucketing: the image
+//! is cut into `buckets_x x buckets_y` cells, each of which may take its share of the features
+//! first, so that a strongly textured coral head cannot take every feature and leave the sand
+//! without.
 
 use nalgebra::Vector2;
 use rayon::prelude::*;
