@@ -75,6 +75,16 @@ impl InertialAid {
         let InertialData::Gyro(samples) = &self.data else {
             return None;
         };
+        self.preintegrate_gyro(samples, t0_ns, t1_ns).ok()
+    }
+
+    /// The samples preintegrated between two camera times with the current bias estimate.
+    fn preintegrate_gyro(
+        &self,
+        samples: &[ImuSample],
+        t0_ns: i64,
+        t1_ns: i64,
+    ) -> Result<super::Preintegrated, ImuError> {
         let bias = ImuBias {
             gyro_rad_s: self.bias.bias_rad_s(),
             ..ImuBias::default()
@@ -88,7 +98,6 @@ impl InertialAid {
             self.calib.noise.gyro_noise_density_rad_s_sqrt_hz,
             self.max_gap_ns,
         )
-        .ok()
     }
 
     /// Whether the aid has a gyro (and so a bias to estimate).
@@ -104,19 +113,7 @@ impl InertialAid {
         let a = self.body_from_imu().to_rotation_matrix().into_inner();
         let (rot, cov) = match &self.data {
             InertialData::Gyro(samples) => {
-                let bias = ImuBias {
-                    gyro_rad_s: self.bias.bias_rad_s(),
-                    ..ImuBias::default()
-                };
-                let p = preintegrate(
-                    samples,
-                    t0_ns,
-                    t1_ns,
-                    self.calib.time_offset_ns,
-                    &bias,
-                    self.calib.noise.gyro_noise_density_rad_s_sqrt_hz,
-                    self.max_gap_ns,
-                )?;
+                let p = self.preintegrate_gyro(samples, t0_ns, t1_ns)?;
                 let j = p.rotation_by_gyro_bias;
                 (
                     p.imu0_from_imu1,

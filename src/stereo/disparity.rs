@@ -359,32 +359,48 @@ fn diff_row(reference: &Plane, partners: &[PartnerPlane], y: usize, out: &mut [u
                     a = b;
                 }
             }
-            (along, false) => {
-                for (x, o) in out.iter_mut().enumerate() {
-                    let t = shift.at(x) as f32 * p.ratio;
-                    let (pos, limit) = match along {
-                        Along::X => (x as f32 - t, w),
-                        Along::Y => (y as f32 - t, h),
-                    };
-                    let i0 = pos.floor();
-                    if i0 < 0.0 || i0 as usize + 1 >= limit {
-                        *o += outside;
-                        continue;
-                    }
-                    let (i0, f) = (i0 as usize, pos - i0);
-                    let (a, b) = match along {
-                        Along::X => (px[y * w + i0], px[y * w + i0 + 1]),
-                        Along::Y => (px[i0 * w + x], px[(i0 + 1) * w + x]),
-                    };
-                    let v = f32::from(a) + f * (f32::from(b) - f32::from(a));
-                    *o += ((f32::from(l[x]) - v).abs().round() as u16).min(truncate);
-                }
-            }
+            (_, false) => add_fractional(reference, p, y, out, |x| shift.at(x), truncate, outside),
         }
     }
 }
 
-/// The per-pixel form of [`diff_row`]: the reference its runs are tested against.
+/// The fractional-ratio part of [`diff_row`]: partner `p` read at `shift(x)` times its ratio,
+/// linearly interpolated along its direction.
+fn add_fractional(
+    reference: &Plane,
+    p: &PartnerPlane,
+    y: usize,
+    out: &mut [u16],
+    shift: impl Fn(usize) -> i32,
+    truncate: u16,
+    outside: u16,
+) {
+    let (w, h) = (reference.w, reference.h);
+    let l = &reference.px[y * w..(y + 1) * w];
+    let px = &p.plane.px;
+    for (x, o) in out.iter_mut().enumerate() {
+        let t = shift(x) as f32 * p.ratio;
+        let (pos, limit) = match p.along {
+            Along::X => (x as f32 - t, w),
+            Along::Y => (y as f32 - t, h),
+        };
+        let i0 = pos.floor();
+        if i0 < 0.0 || i0 as usize + 1 >= limit {
+            *o += outside;
+            continue;
+        }
+        let (i0, f) = (i0 as usize, pos - i0);
+        let (a, b) = match p.along {
+            Along::X => (px[y * w + i0], px[y * w + i0 + 1]),
+            Along::Y => (px[i0 * w + x], px[(i0 + 1) * w + x]),
+        };
+        let v = f32::from(a) + f * (f32::from(b) - f32::from(a));
+        *o += ((f32::from(l[x]) - v).abs().round() as u16).min(truncate);
+    }
+}
+
+/// The per-pixel form of [`diff_row`] (integer ratios; fractional ones share
+/// [`add_fractional`]): the reference its runs are tested against.
 #[cfg(test)]
 fn diff_row_reference(
     reference: &Plane,
@@ -425,27 +441,7 @@ fn diff_row_reference(
                     };
                 }
             }
-            (along, false) => {
-                for (x, o) in out.iter_mut().enumerate() {
-                    let t = shift(x) as f32 * p.ratio;
-                    let (pos, limit) = match along {
-                        Along::X => (x as f32 - t, w),
-                        Along::Y => (y as f32 - t, h),
-                    };
-                    let i0 = pos.floor();
-                    if i0 < 0.0 || i0 as usize + 1 >= limit {
-                        *o += outside;
-                        continue;
-                    }
-                    let (i0, f) = (i0 as usize, pos - i0);
-                    let (a, b) = match along {
-                        Along::X => (px[y * w + i0], px[y * w + i0 + 1]),
-                        Along::Y => (px[i0 * w + x], px[(i0 + 1) * w + x]),
-                    };
-                    let v = f32::from(a) + f * (f32::from(b) - f32::from(a));
-                    *o += ((f32::from(l[x]) - v).abs().round() as u16).min(truncate);
-                }
-            }
+            (_, false) => add_fractional(reference, p, y, out, &shift, truncate, outside),
         }
     }
 }
