@@ -348,6 +348,8 @@ mod tests {
     use super::*;
     use crate::map::octree::{MapPoint, OctreeParams};
     use nalgebra::Matrix3;
+    use rand::rngs::ChaCha8Rng;
+    use rand::{RngExt, SeedableRng};
     use std::collections::HashMap as Map;
 
     fn map_point(p: Vector3<f64>) -> MapPoint {
@@ -464,6 +466,29 @@ mod tests {
             let out = (v.cast::<f64>() - center).normalize();
             assert!(nrm.cast::<f64>().dot(&out) > 0.95);
         }
+    }
+
+    #[test]
+    fn a_sparse_cloud_leaves_no_vertex_without_a_triangle() {
+        // Thirty points scattered over 10 cm at 2 cm cells: cubes with a sign change whose
+        // neighbours have no vertex give vertices that no quad reaches (kept, this test fails).
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let cloud: Vec<CloudPoint> = (0..30)
+            .map(|_| CloudPoint {
+                p_in_world: Vector3::new(
+                    rng.random_range(0.0..0.1),
+                    rng.random_range(0.0..0.1),
+                    rng.random_range(0.0..0.02),
+                ),
+                normal: Vector3::z(),
+                color: [1, 2, 3],
+                weight: 1.0,
+                count: 1,
+            })
+            .collect();
+        let m = mesh_from_cloud(&cloud, 0.02, &MeshParams::default()).unwrap();
+        assert!(!m.triangles.is_empty());
+        assert!(every_vertex_used(&m));
     }
 
     #[test]
