@@ -2,7 +2,7 @@
 //! ground truth (with `REEFMAP_DATA`), and bad input.
 
 mod common;
-use common::{data, reefmap};
+use common::{data, reefmap, simulate};
 
 use std::path::{Path, PathBuf};
 
@@ -172,17 +172,7 @@ fn middlebury_score_in_json_equals_library_score() {
 fn calibrated_trinocular_frame_from_the_simulator() {
     let dir = tempfile::tempdir().unwrap();
     let dive = dir.path().join("dive");
-    let o = reefmap(&[
-        "simulate",
-        "--out",
-        dive.to_str().unwrap(),
-        "--seconds",
-        "0.1",
-        "--fps",
-        "10",
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    simulate(&dive, &["--seconds", "0.1", "--fps", "10"]);
     let img = |cam: &str| dive.join(format!("mav0/{cam}/data/1700000000000000000.png"));
     let calib = dive.join("calib.yaml");
     let out = dir.path().join("d.pfm");

@@ -2,7 +2,7 @@
 //! reconstructed by `reefmap process` and measured with `reefmap measure` from rough picks.
 
 mod common;
-use common::reefmap;
+use common::{reefmap, simulate};
 
 use serde_json::Value;
 
@@ -23,21 +23,19 @@ fn assert_bad_input(args: &[&str], names: &str) {
 fn issue6_markers_a_known_distance_apart_are_measured_to_a_centimetre() {
     let dir = tempfile::tempdir().unwrap();
     let (dive, out) = (dir.path().join("dive"), dir.path().join("out"));
-    let o = reefmap(&[
-        "simulate",
-        "--out",
-        dive.to_str().unwrap(),
-        "--seconds",
-        "3",
-        "--fps",
-        "15",
-        "--seed",
-        "4",
-        "--markers",
-        "0.635",
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    simulate(
+        &dive,
+        &[
+            "--seconds",
+            "3",
+            "--fps",
+            "15",
+            "--seed",
+            "4",
+            "--markers",
+            "0.635",
+        ],
+    );
     let sim: Value =
         serde_json::from_slice(&std::fs::read(dive.join("sim.json")).unwrap()).unwrap();
     let markers = sim["markers"].as_array().unwrap();

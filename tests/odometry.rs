@@ -2,7 +2,7 @@
 //! the same poses as running it in line, bit for bit.
 
 mod common;
-use common::reefmap;
+use common::simulate;
 
 use nalgebra::Isometry3;
 use reefmap::io::euroc::{DEFAULT_SYNC_TOLERANCE_NS, ReadOptions, read_euroc};
@@ -12,19 +12,7 @@ use reefmap::pipeline::{StereoOdometry, VoParams};
 fn front_end_ahead_equals_push_in_line() {
     let dir = tempfile::tempdir().unwrap();
     let dive = dir.path().join("dive");
-    let o = reefmap(&[
-        "simulate",
-        "--out",
-        dive.to_str().unwrap(),
-        "--seconds",
-        "1",
-        "--fps",
-        "15",
-        "--seed",
-        "7",
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    simulate(&dive, &["--seconds", "1", "--fps", "15", "--seed", "7"]);
     let rec = read_euroc(&dive, &ReadOptions::default()).unwrap();
     let calib = rec.calibration.clone().unwrap();
     let frames = rec.synchronised(DEFAULT_SYNC_TOLERANCE_NS);

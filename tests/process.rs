@@ -2,7 +2,7 @@
 //! files, and an ATE bound against the simulator's ground truth.
 
 mod common;
-use common::reefmap;
+use common::{process_json, reefmap, simulate};
 
 use serde_json::Value;
 
@@ -10,28 +10,8 @@ use serde_json::Value;
 fn simulated_trinocular_dive_is_tracked() {
     let dir = tempfile::tempdir().unwrap();
     let (dive, out) = (dir.path().join("dive"), dir.path().join("out"));
-    let o = reefmap(&[
-        "simulate",
-        "--out",
-        dive.to_str().unwrap(),
-        "--seconds",
-        "3",
-        "--fps",
-        "15",
-        "--seed",
-        "4",
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = reefmap(&[
-        "process",
-        dive.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    simulate(&dive, &["--seconds", "3", "--fps", "15", "--seed", "4"]);
+    let v = process_json(&dive, &out, &[]);
     eprintln!("{v}");
     assert_eq!(v["frames"], 45);
     assert_eq!(v["mode"], "trinocular");
@@ -107,36 +87,24 @@ fn a_missing_recording_is_bad_input() {
 fn the_imu_carries_the_trajectory_through_blank_water_and_a_knock() {
     let dir = tempfile::tempdir().unwrap();
     let dive = dir.path().join("dive");
-    let o = reefmap(&[
-        "simulate",
-        "--out",
-        dive.to_str().unwrap(),
-        "--seconds",
-        "5",
-        "--fps",
-        "15",
-        "--seed",
-        "6",
-        "--blackout",
-        "2:1.5",
-        "--jolt",
-        "2.75",
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    simulate(
+        &dive,
+        &[
+            "--seconds",
+            "5",
+            "--fps",
+            "15",
+            "--seed",
+            "6",
+            "--blackout",
+            "2:1.5",
+            "--jolt",
+            "2.75",
+        ],
+    );
     let run = |extra: &[&str], name: &str| -> Value {
         let out = dir.path().join(name);
-        let mut args = vec![
-            "process",
-            dive.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-        ];
-        args.extend_from_slice(extra);
-        let o = reefmap(&args);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+        let v = process_json(&dive, &out, extra);
         eprintln!("{name}: {v}");
         let traj = reefmap::io::tum::read_tum(&out.join("trajectory.tum")).unwrap();
         assert_eq!(traj.len(), 75, "a pose for every frame");
@@ -173,28 +141,11 @@ fn the_imu_carries_the_trajectory_through_blank_water_and_a_knock() {
 fn the_v2_stereo_rig_with_its_orientation_sensor_is_tracked() {
     let dir = tempfile::tempdir().unwrap();
     let (dive, out) = (dir.path().join("dive"), dir.path().join("out"));
-    let o = reefmap(&[
-        "simulate",
-        "--rig",
-        "aquasensor-v2",
-        "--out",
-        dive.to_str().unwrap(),
-        "--seconds",
-        "2",
-        "--seed",
-        "3",
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = reefmap(&[
-        "process",
-        dive.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    simulate(
+        &dive,
+        &["--rig", "aquasensor-v2", "--seconds", "2", "--seed", "3"],
+    );
+    let v = process_json(&dive, &out, &[]);
     eprintln!("{v}");
     assert_eq!(v["frames"], 30);
     assert_eq!(v["mode"], "stereo");

@@ -27,3 +27,27 @@ pub fn reefmap(args: &[&str]) -> Output {
         .output()
         .expect("run the reefmap binary")
 }
+
+/// `reefmap simulate --out DIR ARGS... --quiet`, asserting it succeeds.
+pub fn simulate(dir: &Path, args: &[&str]) {
+    let mut all = vec!["simulate", "--out", dir.to_str().expect("utf-8 path")];
+    all.extend_from_slice(args);
+    all.push("--quiet");
+    let o = reefmap(&all);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// `reefmap process DIVE --out OUT ARGS... --json`, asserting it succeeds: its summary.
+pub fn process_json(dive: &Path, out: &Path, args: &[&str]) -> serde_json::Value {
+    let mut all = vec![
+        "process",
+        dive.to_str().expect("utf-8 path"),
+        "--out",
+        out.to_str().expect("utf-8 path"),
+        "--json",
+    ];
+    all.extend_from_slice(args);
+    let o = reefmap(&all);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("one JSON object on stdout")
+}
