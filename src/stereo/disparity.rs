@@ -143,27 +143,23 @@ impl Plane {
     /// cameras (underwater housings, vignetting, auto-exposure) that plain SAD would pay for,
     /// as OpenCV StereoBM's prefilter does.
     fn prefiltered(&self, r: usize) -> Self {
-        let (w, h) = (self.w, self.h);
-        let line = |_: usize, y: usize, out: &mut [u16]| {
-            for (o, &v) in out.iter_mut().zip(&self.px[y * w..(y + 1) * w]) {
-                *o = u16::from(v);
-            }
-        };
-        let sums: Vec<u16> = bands(h)
-            .into_par_iter()
-            .flat_map_iter(|(y0, y1)| band_costs(w, h, r, y0, y1, 1, &line))
-            .collect();
-        let px = (0..w * h)
-            .into_par_iter()
-            .map(|i| {
-                let (x, y) = (i % w, i / w);
-                let nx = (x + r).min(w - 1) + 1 - x.saturating_sub(r);
-                let ny = (y + r).min(h - 1) + 1 - y.saturating_sub(r);
-                let mean = (u32::from(sums[i]) + (nx * ny / 2) as u32) / (nx * ny) as u32;
-                (128 + i32::from(self.px[i]) - mean as i32).clamp(0, 255) as u8
-            })
-            .collect();
-        Self { w, h, px }
+        let mut px = vec![0u8; self.w * self.h];
+        px.par_chunks_mut(BAND_ROWS * self.w)
+            .zip(bands(self.h))
+            .for_each(|(dst, (y0, y1))| {
+                let mut band = Prefilter {
+                    plane: self,
+                    r,
+                    dst,
+                    y0,
+                };
+                band.run_dispatch(y1);
+            });
+        Self {
+            w: self.w,
+            h: self.h,
+            px,
+        }
     }
 
     fn half(&self) -> Self {
@@ -185,6 +181,121 @@ impl Plane {
     }
 }
 
+/// Rounded division `(s + n / 2) / n` of window sums (`s + n / 2 < 2^16`, `n >= 2`) by a
+/// multiply and a shift: `m = floor(2^32 / n) + 1` overshoots `1 / n` by at most `2^-32`, so
+/// the product overshoots the quotient by less than `2^-16`, while the quotient's fraction is at
+/// most `1 - 1 / n`: the floor is exact for `n <= 2^16`.
+#[derive(Clone, Copy)]
+struct RoundingDivisor {
+    n: u32,
+    m: u32,
+}
+
+impl RoundingDivisor {
+    fn new(n: u32) -> Self {
+        let n = n.max(2);
+        Self {
+            n,
+            m: ((1u64 << 32) / u64::from(n) + 1) as u32,
+        }
+    }
+
+    #[inline(always)]
+    fn div(self, s: u16) -> u32 {
+        ((u64::from(u32::from(s) + self.n / 2) * u64::from(self.m)) >> 32) as u32
+    }
+}
+
+/// One band of [`Plane::prefiltered`]: the window sums of the raw intensities stream in, the
+/// local-contrast rows go out.
+struct Prefilter<'a, 'b> {
+    plane: &'a Plane,
+    r: usize,
+    dst: &'b mut [u8],
+    y0: usize,
+}
+
+/// A plane's own intensities, for their window sums.
+impl RowCosts for Plane {
+    #[inline(always)]
+    fn row(&self, y: usize, out: &mut [u16]) {
+        for (o, &v) in out.iter_mut().zip(&self.px[y * self.w..(y + 1) * self.w]) {
+            *o = u16::from(v);
+        }
+    }
+}
+
+impl RowSink for Prefilter<'_, '_> {
+    #[inline(always)]
+    fn take(&mut self, y: usize, sums: &[u16]) {
+        let (w, h, r) = (self.plane.w, self.plane.h, self.r);
+        let ny = (y + r).min(h - 1) + 1 - y.saturating_sub(r);
+        let src = &self.plane.px[y * w..(y + 1) * w];
+        let out = &mut self.dst[(y - self.y0) * w..(y - self.y0 + 1) * w];
+        let contrast = |v: u8, mean: u32| (128 + i32::from(v) - mean as i32).clamp(0, 255) as u8;
+        // The interior's windows all hold (2r+1) ny pixels: one reciprocal, vectorised.
+        if r == 0 {
+            for ((o, &v), &s) in out.iter_mut().zip(src).zip(sums) {
+                *o = contrast(v, u32::from(s));
+            }
+            return;
+        }
+        let interior = r.min(w)..w.saturating_sub(r).max(r.min(w));
+        let full = RoundingDivisor::new(((2 * r + 1) * ny) as u32);
+        for ((o, &v), &s) in out[interior.clone()]
+            .iter_mut()
+            .zip(&src[interior.clone()])
+            .zip(&sums[interior.clone()])
+        {
+            *o = contrast(v, full.div(s));
+        }
+        for x in (0..interior.start).chain(interior.end..w) {
+            let nx = (x + r).min(w - 1) + 1 - x.saturating_sub(r);
+            let n = (nx * ny) as u32;
+            out[x] = contrast(src[x], (u32::from(sums[x]) + n / 2) / n);
+        }
+    }
+}
+
+/// Whether the kernels may run their AVX2 builds: the CPU has AVX2 (and, in tests, the portable
+/// builds are not being compared against them).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn use_avx2() -> bool {
+    #[cfg(test)]
+    if tests::PORTABLE_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
+        return false;
+    }
+    std::arch::is_x86_feature_detected!("avx2")
+}
+
+impl Prefilter<'_, '_> {
+    /// Rows `y0..y1`, compiled for AVX2 where the CPU has it.
+    fn run_dispatch(&mut self, y1: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if use_avx2() {
+                // SAFETY: `run_avx2` needs only AVX2, detected just above.
+                unsafe { self.run_avx2(y1) };
+                return;
+            }
+        }
+        self.run(y1);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(&mut self, y1: usize) {
+        self.run(y1);
+    }
+
+    #[inline(always)]
+    fn run(&mut self, y1: usize) {
+        let plane = self.plane;
+        band_rows(plane.w, plane.h, self.r, self.y0, y1, 1, plane, self);
+    }
+}
+
 /// Largest window half width: keeps window sums of 8-bit differences inside `u16`.
 pub const MAX_WINDOW_RADIUS: u32 = 7;
 
@@ -194,12 +305,127 @@ const BAND_ROWS: usize = 32;
 /// The largest refinement radius: candidate indices are kept as `u16`.
 const MAX_REFINE_RADIUS: u32 = 1000;
 
-/// Window sums over `(2r+1)²` for rows `y0..y1` of a `w x h` image and `n` candidates (the
-/// window clipped at the image borders, the same for every candidate of a pixel, so costs stay
-/// comparable). `diff(c, y, row)` writes candidate `c`'s per-pixel cost of image row `y`.
-/// Running sums down the columns and along the rows make it O(1) per pixel and candidate.
-/// Sums fit `u16`: at most `(2r+1)² * 255` with `r <= MAX_WINDOW_RADIUS`.
-/// Returns `[c][y - y0][x]`.
+/// Writes image row `y`'s per-pixel costs of every candidate, `[c][x]`.
+trait RowCosts {
+    fn row(&self, y: usize, out: &mut [u16]);
+}
+
+impl<F: Fn(usize, &mut [u16])> RowCosts for F {
+    #[inline(always)]
+    fn row(&self, y: usize, out: &mut [u16]) {
+        self(y, out)
+    }
+}
+
+/// Receives row `y`'s window sums of every candidate, `[c][x]`.
+trait RowSink {
+    fn take(&mut self, y: usize, sums: &[u16]);
+}
+
+impl<F: FnMut(usize, &[u16])> RowSink for F {
+    #[inline(always)]
+    fn take(&mut self, y: usize, sums: &[u16]) {
+        self(y, sums)
+    }
+}
+
+/// Window sums over `(2r+1)²` for rows `y0..y1` of a `w x h` image and `n` candidates, streamed
+/// a row at a time (the window clipped at the image borders, the same for every candidate of a
+/// pixel, so costs stay comparable). `diff(y, rows)` writes image row `y`'s per-pixel costs of
+/// every candidate, `[c][x]`; `emit(y, sums)` receives row `y`'s window sums, `[c][x]`. Running
+/// sums down the columns and along the rows make it O(1) per pixel and candidate, and only the
+/// window's rows are kept (`(2r+2) n w` values, cache-resident). Sums fit `u16`: at most
+/// `(2r+1)² * 255` with `r <= MAX_WINDOW_RADIUS`.
+/// The per-row hooks are traits rather than closures so that a caller compiled for wider
+/// vectors ([`RefineBand::run_dispatch`]) inlines them all: a closure keeps its own, baseline
+/// code.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn band_rows(
+    w: usize,
+    h: usize,
+    r: usize,
+    y0: usize,
+    y1: usize,
+    n: usize,
+    diff: &impl RowCosts,
+    emit: &mut impl RowSink,
+) {
+    let win = 2 * r + 1;
+    let nw = n * w;
+    // The window's rows of differences, row `y` in slot `y % win`, and their column sums.
+    let mut ring = vec![0u16; win * nw];
+    let mut col = vec![0u16; nw];
+    let mut sums = vec![0u16; nw];
+    for y in y0.saturating_sub(r)..=(y0 + r).min(h - 1) {
+        let slot = &mut ring[(y % win) * nw..(y % win + 1) * nw];
+        diff.row(y, slot);
+        for (a, &b) in col.iter_mut().zip(slot.iter()) {
+            *a += b;
+        }
+    }
+    for y in y0..y1 {
+        for (dst, col) in sums.chunks_exact_mut(w).zip(col.chunks_exact(w)) {
+            // Interior: the 2r+1 shifted column sums added in registers (vectorised);
+            // borders: clipped windows.
+            if w > 2 * r {
+                row_window_sums(col, &mut dst[r..w - r], r);
+            }
+            for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+                dst[x] = col[x.saturating_sub(r)..=(x + r).min(w - 1)].iter().sum();
+            }
+        }
+        emit.take(y, &sums);
+        // Slide down: row y - r leaves the window, row y + r + 1 enters (the same slot).
+        let k = (y + r + 1) % win;
+        let slot = &mut ring[k * nw..(k + 1) * nw];
+        if y >= r {
+            for (a, &b) in col.iter_mut().zip(slot.iter()) {
+                *a -= b;
+            }
+        }
+        if y + r + 1 < h {
+            diff.row(y + r + 1, slot);
+            for (a, &b) in col.iter_mut().zip(slot.iter()) {
+                *a += b;
+            }
+        }
+    }
+}
+
+/// `out[i] = col[i] + ... + col[i + 2r]` for the `col.len() - 2r` interior pixels, a loop for
+/// each radius so that the window's additions unroll.
+#[inline(always)]
+fn row_window_sums(col: &[u16], out: &mut [u16], r: usize) {
+    #[inline(always)]
+    fn sums<const R: usize>(col: &[u16], out: &mut [u16]) {
+        for (i, o) in out.iter_mut().enumerate() {
+            let window = &col[i..i + 2 * R + 1];
+            let mut s = window[0];
+            for &v in &window[1..] {
+                s += v;
+            }
+            *o = s;
+        }
+    }
+    match r {
+        0 => out.copy_from_slice(&col[..out.len()]),
+        1 => sums::<1>(col, out),
+        2 => sums::<2>(col, out),
+        3 => sums::<3>(col, out),
+        4 => sums::<4>(col, out),
+        5 => sums::<5>(col, out),
+        6 => sums::<6>(col, out),
+        7 => sums::<7>(col, out),
+        _ => {
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = col[i..=i + 2 * r].iter().sum();
+            }
+        }
+    }
+}
+
+/// [`band_rows`] collected: returns `[c][y - y0][x]`.
 fn band_costs(
     w: usize,
     h: usize,
@@ -207,54 +433,16 @@ fn band_costs(
     y0: usize,
     y1: usize,
     n: usize,
-    diff: &(impl Fn(usize, usize, &mut [u16]) + Sync),
+    diff: &impl RowCosts,
 ) -> Vec<u16> {
     let rows = y1 - y0;
-    let win = 2 * r + 1;
     let mut out = vec![0u16; n * rows * w];
-    // The window's rows of differences, row `y` in slot `y % win`, and their column sums.
-    let mut ring = vec![0u16; win * w];
-    let mut col = vec![0u16; w];
-    for c in 0..n {
-        col.fill(0);
-        for y in y0.saturating_sub(r)..=(y0 + r).min(h - 1) {
-            let slot = &mut ring[(y % win) * w..(y % win + 1) * w];
-            diff(c, y, slot);
-            for (a, &b) in col.iter_mut().zip(slot.iter()) {
-                *a += b;
-            }
+    let mut copy = |y: usize, sums: &[u16]| {
+        for (c, s) in sums.chunks_exact(w).enumerate() {
+            out[(c * rows + y - y0) * w..(c * rows + y - y0 + 1) * w].copy_from_slice(s);
         }
-        for y in y0..y1 {
-            let dst = &mut out[(c * rows + y - y0) * w..(c * rows + y - y0 + 1) * w];
-            // Interior: 2r+1 shifted slice additions (vectorised); borders: clipped windows.
-            if w > 2 * r {
-                let n = w - 2 * r;
-                dst[r..r + n].copy_from_slice(&col[..n]);
-                for k in 1..=2 * r {
-                    for (d, &v) in dst[r..r + n].iter_mut().zip(&col[k..k + n]) {
-                        *d += v;
-                    }
-                }
-            }
-            for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
-                dst[x] = col[x.saturating_sub(r)..=(x + r).min(w - 1)].iter().sum();
-            }
-            // Slide down: row y - r leaves the window, row y + r + 1 enters (the same slot).
-            let k = (y + r + 1) % win;
-            let slot = &mut ring[k * w..(k + 1) * w];
-            if y >= r {
-                for (a, &b) in col.iter_mut().zip(slot.iter()) {
-                    *a -= b;
-                }
-            }
-            if y + r + 1 < h {
-                diff(c, y + r + 1, slot);
-                for (a, &b) in col.iter_mut().zip(slot.iter()) {
-                    *a += b;
-                }
-            }
-        }
-    }
+    };
+    band_rows(w, h, r, y0, y1, n, diff, &mut copy);
     out
 }
 
@@ -265,39 +453,48 @@ fn bands(h: usize) -> Vec<(usize, usize)> {
         .collect()
 }
 
-/// The disparity each pixel of a row is read at: one for the whole row, or a per-pixel
-/// prediction plus an offset.
-#[derive(Clone, Copy)]
-enum Shift<'a> {
-    Row(i32),
-    PerPixel(&'a [i32], i32),
+/// Pixels `start..end` of a row, all read at disparity `shift`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Run {
+    start: usize,
+    end: usize,
+    shift: i32,
 }
 
-impl Shift<'_> {
-    #[inline]
-    fn at(&self, x: usize) -> i32 {
-        match *self {
-            Shift::Row(d) => d,
-            Shift::PerPixel(p, delta) => p[x] + delta,
+/// A row of per-pixel disparities as runs of equal values.
+fn runs_of(p: &[i32]) -> Vec<Run> {
+    let mut runs = Vec::new();
+    let mut start = 0;
+    for x in 1..=p.len() {
+        if x == p.len() || p[x] != p[start] {
+            runs.push(Run {
+                start,
+                end: x,
+                shift: p[start],
+            });
+            start = x;
         }
     }
+    runs
+}
 
-    /// The next run `[x, end)` of equal shifts, and that shift.
-    #[inline]
-    fn run(&self, x: usize, w: usize) -> (usize, i32) {
-        match *self {
-            Shift::Row(d) => (w, d),
-            Shift::PerPixel(p, delta) => {
-                let v = p[x];
-                let len = p[x..w].iter().position(|&q| q != v).unwrap_or(w - x);
-                (x + len, v + delta)
-            }
-        }
+/// The candidates of one row: every hypothesis (the row cut into runs of equal disparity)
+/// read at each offset `first + k`, `k < count`; candidate `h * count + k`.
+#[derive(Clone, Copy)]
+struct Candidates<'a> {
+    hypotheses: &'a [&'a [Run]],
+    first: i32,
+    count: usize,
+}
+
+impl Candidates<'_> {
+    fn len(&self) -> usize {
+        self.hypotheses.len() * self.count
     }
 }
 
 /// `out[i] += min(|a[i] - b[i]|, truncate)`: contiguous slices, vectorised.
-#[inline]
+#[inline(always)]
 fn add_abs_diff(out: &mut [u16], a: &[u8], b: &[u8], truncate: u16) {
     for ((o, &p), &q) in out.iter_mut().zip(a).zip(b) {
         *o += u16::from(p.abs_diff(q)).min(truncate);
@@ -305,77 +502,95 @@ fn add_abs_diff(out: &mut [u16], a: &[u8], b: &[u8], truncate: u16) {
 }
 
 /// Sum over the partners of the absolute differences of row `y` of the reference against each
-/// partner read at disparity `shift` times its ratio, along its epipolar direction (linear
-/// interpolation for fractional positions). Integer ratios read runs of equal shifts as
-/// contiguous slices (the predictions of the finer levels come in runs of at least 2 pixels).
-#[inline]
-fn diff_row(reference: &Plane, partners: &[PartnerPlane], y: usize, out: &mut [u16], shift: Shift) {
+/// partner read at each candidate's disparity times the partner's ratio, along its epipolar
+/// direction (linear interpolation for fractional positions). `out` is `[candidate][x]`.
+/// Integer ratios read each run as contiguous slices (the predictions of the finer levels come
+/// in runs of at least 2 pixels).
+#[inline(always)]
+fn diff_row(
+    reference: &Plane,
+    partners: &[PartnerPlane],
+    y: usize,
+    out: &mut [u16],
+    candidates: Candidates,
+) {
     let (w, h) = (reference.w, reference.h);
     let l = &reference.px[y * w..(y + 1) * w];
     let (truncate, outside) = cost_limits(partners.len());
+    debug_assert_eq!(out.len(), candidates.len() * w);
+    let Candidates {
+        hypotheses,
+        first,
+        count,
+    } = candidates;
     out.fill(0);
     for p in partners {
         let px = &p.plane.px;
-        match (p.along, p.ratio == 1.0) {
-            (Along::X, true) => {
-                let row = &px[y * w..(y + 1) * w];
-                let mut a = 0;
-                while a < w {
-                    let (b, s) = shift.run(a, w);
-                    // x - s inside the row: x in [s, w + s).
-                    let lo = (a as i64).max(i64::from(s)).min(b as i64) as usize;
-                    let hi = (b as i64).min(w as i64 + i64::from(s)).max(lo as i64) as usize;
-                    let (before, rest) = out[a..b].split_at_mut(lo - a);
-                    for o in before.iter_mut().chain(rest[hi - lo..].iter_mut()) {
-                        *o += outside;
-                    }
-                    if hi > lo {
-                        let (r0, r1) = (
-                            (lo as i64 - i64::from(s)) as usize,
-                            (hi as i64 - i64::from(s)) as usize,
-                        );
-                        add_abs_diff(&mut out[lo..hi], &l[lo..hi], &row[r0..r1], truncate);
-                    }
-                    a = b;
-                }
-            }
-            (Along::Y, true) => {
-                let mut a = 0;
-                while a < w {
-                    let (b, s) = shift.run(a, w);
-                    let yr = y as i64 - i64::from(s);
-                    if yr >= 0 && (yr as usize) < h {
-                        let row = &px[yr as usize * w..(yr as usize + 1) * w];
-                        add_abs_diff(&mut out[a..b], &l[a..b], &row[a..b], truncate);
-                    } else {
-                        for o in &mut out[a..b] {
-                            *o += outside;
+        for (hyp, runs) in hypotheses.iter().enumerate() {
+            for &Run { start, end, shift } in runs.iter() {
+                for k in 0..count {
+                    let s = shift + first + k as i32;
+                    let o = &mut out[(hyp * count + k) * w..(hyp * count + k + 1) * w];
+                    match (p.along, p.ratio == 1.0) {
+                        (Along::X, true) => {
+                            // x - s inside the row: x in [s, w + s).
+                            let lo = (start as i64).max(i64::from(s)).min(end as i64) as usize;
+                            let hi =
+                                (end as i64).min(w as i64 + i64::from(s)).max(lo as i64) as usize;
+                            let (before, rest) = o[start..end].split_at_mut(lo - start);
+                            for o in before.iter_mut().chain(rest[hi - lo..].iter_mut()) {
+                                *o += outside;
+                            }
+                            if hi > lo {
+                                let r0 = (lo as i64 - i64::from(s)) as usize;
+                                let row = &px[y * w + r0..y * w + r0 + (hi - lo)];
+                                add_abs_diff(&mut o[lo..hi], &l[lo..hi], row, truncate);
+                            }
+                        }
+                        (Along::Y, true) => {
+                            let yr = y as i64 - i64::from(s);
+                            if yr >= 0 && (yr as usize) < h {
+                                let row = &px[yr as usize * w..(yr as usize + 1) * w];
+                                add_abs_diff(
+                                    &mut o[start..end],
+                                    &l[start..end],
+                                    &row[start..end],
+                                    truncate,
+                                );
+                            } else {
+                                for o in &mut o[start..end] {
+                                    *o += outside;
+                                }
+                            }
+                        }
+                        (_, false) => {
+                            add_fractional(reference, p, y, o, start..end, s, truncate, outside)
                         }
                     }
-                    a = b;
                 }
             }
-            (_, false) => add_fractional(reference, p, y, out, |x| shift.at(x), truncate, outside),
         }
     }
 }
 
-/// The fractional-ratio part of [`diff_row`]: partner `p` read at `shift(x)` times its ratio,
-/// linearly interpolated along its direction.
+/// The fractional-ratio part of [`diff_row`]: pixels `xs` of row `y` against partner `p` read
+/// at disparity `shift` times its ratio, linearly interpolated along its direction.
+#[allow(clippy::too_many_arguments)]
 fn add_fractional(
     reference: &Plane,
     p: &PartnerPlane,
     y: usize,
     out: &mut [u16],
-    shift: impl Fn(usize) -> i32,
+    xs: std::ops::Range<usize>,
+    shift: i32,
     truncate: u16,
     outside: u16,
 ) {
     let (w, h) = (reference.w, reference.h);
     let l = &reference.px[y * w..(y + 1) * w];
     let px = &p.plane.px;
-    for (x, o) in out.iter_mut().enumerate() {
-        let t = shift(x) as f32 * p.ratio;
+    let t = shift as f32 * p.ratio;
+    for x in xs {
         let (pos, limit) = match p.along {
             Along::X => (x as f32 - t, w),
             Along::Y => (y as f32 - t, h),
@@ -383,7 +598,7 @@ fn add_fractional(
         let i0 = pos.floor();
         // In floats: a huge ratio puts `pos` beyond any usize (and `i0 + 1` must not overflow).
         if !(i0 >= 0.0 && i0 + 1.0 < limit as f32) {
-            *o += outside;
+            out[x] += outside;
             continue;
         }
         let (i0, f) = (i0 as usize, pos - i0);
@@ -392,11 +607,11 @@ fn add_fractional(
             Along::Y => (px[i0 * w + x], px[(i0 + 1) * w + x]),
         };
         let v = f32::from(a) + f * (f32::from(b) - f32::from(a));
-        *o += ((f32::from(l[x]) - v).abs().round() as u16).min(truncate);
+        out[x] += ((f32::from(l[x]) - v).abs().round() as u16).min(truncate);
     }
 }
 
-/// The per-pixel form of [`diff_row`] (integer ratios; fractional ones share
+/// The per-pixel form of [`diff_row`] for one candidate (integer ratios; fractional ones share
 /// [`add_fractional`]): the reference its runs are tested against.
 #[cfg(test)]
 fn diff_row_reference(
@@ -412,29 +627,27 @@ fn diff_row_reference(
     out.fill(0);
     for p in partners {
         let px = &p.plane.px;
-        match (p.along, p.ratio == 1.0) {
-            (Along::X, true) => {
-                let row = &px[y * w..(y + 1) * w];
-                for (x, o) in out.iter_mut().enumerate() {
-                    let xr = x as i32 - shift(x);
-                    *o += if xr >= 0 && (xr as usize) < w {
-                        u16::from(l[x].abs_diff(row[xr as usize])).min(truncate)
+        for x in 0..w {
+            let s = shift(x);
+            match (p.along, p.ratio == 1.0) {
+                (Along::X, true) => {
+                    let xr = x as i32 - s;
+                    out[x] += if xr >= 0 && (xr as usize) < w {
+                        u16::from(l[x].abs_diff(px[y * w + xr as usize])).min(truncate)
                     } else {
                         outside
                     };
                 }
-            }
-            (Along::Y, true) => {
-                for (x, o) in out.iter_mut().enumerate() {
-                    let yr = y as i32 - shift(x);
-                    *o += if yr >= 0 && (yr as usize) < h {
+                (Along::Y, true) => {
+                    let yr = y as i32 - s;
+                    out[x] += if yr >= 0 && (yr as usize) < h {
                         u16::from(l[x].abs_diff(px[yr as usize * w + x])).min(truncate)
                     } else {
                         outside
                     };
                 }
+                (_, false) => add_fractional(reference, p, y, out, x..x + 1, s, truncate, outside),
             }
-            (_, false) => add_fractional(reference, p, y, out, &shift, truncate, outside),
         }
     }
 }
@@ -459,20 +672,26 @@ fn cost_limits(partners: usize) -> (u16, u16) {
     }
 }
 
-/// Coarsest level: full search, with left-right check, texture and uniqueness.
-fn full_search(
+/// The window costs of every disparity `d_min..d_min + n_d` over the whole image, `[k][y][x]`.
+fn cost_volume(
     left: &Plane,
     partners: &[PartnerPlane],
     d_min: i32,
     n_d: usize,
-    params: &DisparityParams,
-) -> Vec<f32> {
+    r: usize,
+) -> Vec<u16> {
     let (w, h) = (left.w, left.h);
-    let r = params.window_radius as usize;
-    let diff = |k: usize, y: usize, out: &mut [u16]| {
-        diff_row(left, partners, y, out, Shift::Row(d_min + k as i32))
+    let whole = [Run {
+        start: 0,
+        end: w,
+        shift: d_min,
+    }];
+    let candidates = Candidates {
+        hypotheses: &[&whole],
+        first: 0,
+        count: n_d,
     };
-    // The whole (small) volume, [k][y][x]: the right-to-left search reads it diagonally.
+    let diff = |y: usize, out: &mut [u16]| diff_row(left, partners, y, out, candidates);
     let parts: Vec<Vec<u16>> = bands(h)
         .into_par_iter()
         .map(|(y0, y1)| band_costs(w, h, r, y0, y1, n_d, &diff))
@@ -485,7 +704,21 @@ fn full_search(
                 .copy_from_slice(&part[k * rows * w..(k + 1) * rows * w]);
         }
     }
-    drop(parts);
+    volume
+}
+
+/// Coarsest level: full search, with left-right check, texture and uniqueness.
+fn full_search(
+    left: &Plane,
+    partners: &[PartnerPlane],
+    d_min: i32,
+    n_d: usize,
+    params: &DisparityParams,
+) -> Vec<f32> {
+    let (w, h) = (left.w, left.h);
+    let r = params.window_radius as usize;
+    // The whole (small) volume, [k][y][x]: the right-to-left search reads it diagonally.
+    let volume = cost_volume(left, partners, d_min, n_d, r);
     let texture = texture_map(left, r);
     let window_px = ((2 * r + 1) * (2 * r + 1)) as f32;
     let cost = |k: usize, i: usize| volume[k * w * h + i];
@@ -495,23 +728,7 @@ fn full_search(
     let first: &[u16] = if partners.len() == 1 {
         &volume
     } else {
-        let one = &partners[..1];
-        let diff1 = |k: usize, y: usize, out: &mut [u16]| {
-            diff_row(left, one, y, out, Shift::Row(d_min + k as i32))
-        };
-        let parts: Vec<Vec<u16>> = bands(h)
-            .into_par_iter()
-            .map(|(y0, y1)| band_costs(w, h, r, y0, y1, n_d, &diff1))
-            .collect();
-        let mut v = vec![0u16; n_d * w * h];
-        for ((y0, y1), part) in bands(h).into_iter().zip(&parts) {
-            let rows = y1 - y0;
-            for k in 0..n_d {
-                v[(k * h + y0) * w..(k * h + y1) * w]
-                    .copy_from_slice(&part[k * rows * w..(k + 1) * rows * w]);
-            }
-        }
-        first_volume = v;
+        first_volume = cost_volume(left, &partners[..1], d_min, n_d, r);
         &first_volume
     };
     let along = partners[0].along;
@@ -583,7 +800,7 @@ fn full_search(
 /// Windowed sum of absolute horizontal gradients of the reference image.
 fn texture_map(img: &Plane, r: usize) -> Vec<f32> {
     let (w, h) = (img.w, img.h);
-    let grad = |_: usize, y: usize, out: &mut [u16]| {
+    let grad = |y: usize, out: &mut [u16]| {
         let row = &img.px[y * w..(y + 1) * w];
         for (x, o) in out.iter_mut().enumerate() {
             *o = u16::from(row[x.saturating_sub(1)].abs_diff(row[(x + 1).min(w - 1)])) / 2;
@@ -615,109 +832,240 @@ fn refine(
     params: &DisparityParams,
 ) -> Vec<f32> {
     let (coarse, cw, ch) = (coarse.disparity, coarse.width, coarse.height);
-    let (d_lo, d_hi) = range;
-    let along = partners[0].along;
+    let d_lo = range.0;
     let (w, h) = (left.w, left.h);
-    let r = params.window_radius as usize;
-    let rr = params.refine_radius as i32;
     // Prediction: twice the coarse disparity at the parent pixel; invalid parents take the
     // nearest valid disparity on their row for the search, and stay invalid.
     let mut filled = coarse.to_vec();
-    for row in filled.chunks_mut(cw) {
-        fill_row(row);
-    }
+    filled.par_chunks_mut(cw).for_each(fill_row);
     // Two hypotheses per pixel: the smallest and the largest doubled disparity among the 3x3
     // parents, so that a pixel next to a depth edge can take either side's surface (a single
     // parent would drag the background's disparity over the foreground's edge, or back).
+    // Kept at the coarse level: child `(x, y)` reads parent `(x / 2, y / 2)` (clamped).
     let hypotheses: [Vec<i32>; 2] = {
-        // The 3x3 minimum and maximum at the coarse level, doubled, then read by each child.
-        let mut coarse_lo = vec![d_lo; cw * ch];
-        let mut coarse_hi = vec![d_lo; cw * ch];
-        for py in 0..ch {
-            for px in 0..cw {
-                let (mut a, mut b) = (f32::INFINITY, f32::NEG_INFINITY);
-                for yy in py.saturating_sub(1)..=(py + 1).min(ch - 1) {
-                    for &d in
-                        &filled[yy * cw + px.saturating_sub(1)..=yy * cw + (px + 1).min(cw - 1)]
-                    {
-                        if d.is_finite() {
-                            a = a.min(d);
-                            b = b.max(d);
-                        }
-                    }
-                }
-                if a.is_finite() {
-                    coarse_lo[py * cw + px] = (2.0 * a).round() as i32;
-                    coarse_hi[py * cw + px] = (2.0 * b).round() as i32;
-                }
+        // The 3x3 minimum and maximum (separable; rounding the doubled disparity first
+        // commutes with both).
+        let doubled = |d: f32, invalid: i32| {
+            if d.is_finite() {
+                (2.0 * d).round() as i32
+            } else {
+                invalid
             }
-        }
-        let up = |c: &[i32]| -> Vec<i32> {
-            let mut out = vec![d_lo; w * h];
-            out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-                let src = &c[(y / 2).min(ch - 1) * cw..];
-                for (x, v) in row.iter_mut().enumerate() {
-                    *v = src[(x / 2).min(cw - 1)];
-                }
-            });
-            out
         };
-        [up(&coarse_lo), up(&coarse_hi)]
+        let lo: Vec<i32> = filled.par_iter().map(|&d| doubled(d, i32::MAX)).collect();
+        let hi: Vec<i32> = filled.par_iter().map(|&d| doubled(d, i32::MIN)).collect();
+        let lo = min_max3(&lo, cw, ch, i32::min);
+        let hi = min_max3(&hi, cw, ch, i32::max);
+        // No valid parent in the 3x3: the bottom of the range, for both.
+        let none = lo.iter().map(|&a| a == i32::MAX);
+        let coarse_hi = none.zip(&hi).map(|(n, &b)| if n { d_lo } else { b });
+        let coarse_hi = coarse_hi.collect();
+        let coarse_lo = lo
+            .iter()
+            .map(|&a| if a == i32::MAX { d_lo } else { a })
+            .collect();
+        [coarse_lo, coarse_hi]
     };
-    let n_o = (2 * rr + 1) as usize;
-    let n_c = 2 * n_o;
-    let diff = |c: usize, y: usize, out: &mut [u16]| {
-        let (hyp, delta) = (c / n_o, (c % n_o) as i32 - rr);
-        let p = &hypotheses[hyp][y * w..(y + 1) * w];
-        diff_row(left, partners, y, out, Shift::PerPixel(p, delta));
+    // Each row of each hypothesis as runs of equal disparity at full resolution.
+    let runs: [Vec<Vec<Run>>; 2] = hypotheses
+        .each_ref()
+        .map(|p| p.par_chunks(cw).map(|row| child_runs(row, w)).collect());
+    let band = RefineBand {
+        left,
+        partners,
+        coarse: Level {
+            disparity: coarse,
+            width: cw,
+            height: ch,
+        },
+        hypotheses: &hypotheses,
+        runs: &runs,
+        range,
+        params,
     };
     let mut out = vec![f32::INFINITY; w * h];
     out.par_chunks_mut(BAND_ROWS * w)
         .zip(bands(h))
-        .for_each(|(dst, (y0, y1))| {
-            let rows = y1 - y0;
-            let costs = band_costs(w, h, r, y0, y1, n_c, &diff);
-            // The first minimum over the candidates, a whole row at a time (cost planes read
-            // in order, the comparison vectorised).
-            let (mut best_row, mut cb_row) = (vec![u16::MAX; w], vec![0u16; w]);
-            for y in y0..y1 {
-                best_row.fill(u16::MAX);
-                cb_row.fill(0);
-                for c in 0..n_c {
-                    let plane = &costs[(c * rows + y - y0) * w..(c * rows + y - y0 + 1) * w];
-                    for ((b, k), &v) in best_row.iter_mut().zip(cb_row.iter_mut()).zip(plane) {
-                        let better = v < *b;
-                        *b = if better { v } else { *b };
-                        *k = if better { c as u16 } else { *k };
-                    }
+        .for_each(|(dst, (y0, y1))| band.run_dispatch(dst, y0, y1));
+    out
+}
+
+/// The runs of a full-resolution row `w` wide whose pixel `x` reads `parents[min(x / 2, len - 1)]`.
+fn child_runs(parents: &[i32], w: usize) -> Vec<Run> {
+    let mut runs = runs_of(parents);
+    for run in &mut runs {
+        run.start = (2 * run.start).min(w);
+        run.end = (2 * run.end).min(w);
+    }
+    if let Some(last) = runs.last_mut() {
+        last.end = w;
+    }
+    runs.retain(|run| run.start < run.end);
+    runs
+}
+
+/// `f` over each pixel's 3x3 neighbourhood (clipped at the borders) of a `w x h` image, as a
+/// pass along the rows and one down the columns.
+fn min_max3(v: &[i32], w: usize, h: usize, f: impl Fn(i32, i32) -> i32 + Copy + Sync) -> Vec<i32> {
+    let mut rows = v.to_vec();
+    let along = rows.par_chunks_exact_mut(w).zip(v.par_chunks_exact(w));
+    along.for_each(|(out, src)| {
+        for x in 0..w {
+            let mut m = src[x];
+            if x > 0 {
+                m = f(m, src[x - 1]);
+            }
+            if x + 1 < w {
+                m = f(m, src[x + 1]);
+            }
+            out[x] = m;
+        }
+    });
+    let mut out = rows.clone();
+    out.par_chunks_exact_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| {
+            if y > 0 {
+                for (o, &a) in row.iter_mut().zip(&rows[(y - 1) * w..y * w]) {
+                    *o = f(*o, a);
                 }
-                let crow = &coarse[(y / 2).min(ch - 1) * cw..];
-                for x in 0..w {
-                    if !crow[(x / 2).min(cw - 1)].is_finite() {
-                        continue;
-                    }
-                    let base = (y - y0) * w + x;
-                    let cost = |c: usize| costs[c * rows * w + base];
-                    let (best, cb) = (best_row[x], usize::from(cb_row[x]));
-                    let (hyp, kb) = (cb / n_o, cb % n_o);
-                    let d = hypotheses[hyp][y * w + x] + kb as i32 - rr;
-                    let inside = match along {
-                        Along::X => x as i32 >= d,
-                        Along::Y => y as i32 >= d,
-                    };
-                    if d < d_lo || d > d_hi || !inside {
-                        continue;
-                    }
-                    let sub = if params.subpixel && kb > 0 && kb + 1 < n_o {
-                        equiangular(cost(cb - 1), best, cost(cb + 1))
-                    } else {
-                        0.0
-                    };
-                    dst[base] = d as f32 + sub;
+            }
+            if y + 1 < h {
+                for (o, &a) in row.iter_mut().zip(&rows[(y + 1) * w..(y + 2) * w]) {
+                    *o = f(*o, a);
                 }
             }
         });
     out
+}
+
+/// One band's refinement: everything [`refine`] prepared.
+struct RefineBand<'a> {
+    left: &'a Plane,
+    partners: &'a [PartnerPlane],
+    coarse: Level<'a>,
+    /// The two hypotheses at the coarse level, and their runs at full resolution.
+    hypotheses: &'a [Vec<i32>; 2],
+    runs: &'a [Vec<Vec<Run>>; 2],
+    range: (i32, i32),
+    params: &'a DisparityParams,
+}
+
+impl RowCosts for RefineBand<'_> {
+    #[inline(always)]
+    fn row(&self, y: usize, out: &mut [u16]) {
+        let rr = self.params.refine_radius as i32;
+        let parent = (y / 2).min(self.coarse.height - 1);
+        let hypotheses = [&self.runs[0][parent][..], &self.runs[1][parent][..]];
+        let candidates = Candidates {
+            hypotheses: &hypotheses,
+            first: -rr,
+            count: (2 * rr + 1) as usize,
+        };
+        diff_row(self.left, self.partners, y, out, candidates);
+    }
+}
+
+impl RefineBand<'_> {
+    /// [`Self::run`], compiled for AVX2 where the CPU has it (the same code: wider vectors).
+    fn run_dispatch(&self, dst: &mut [f32], y0: usize, y1: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if use_avx2() {
+                // SAFETY: `run_avx2` needs only AVX2, detected just above.
+                unsafe { self.run_avx2(dst, y0, y1) };
+                return;
+            }
+        }
+        self.run(dst, y0, y1);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(&self, dst: &mut [f32], y0: usize, y1: usize) {
+        self.run(dst, y0, y1);
+    }
+
+    /// Rows `y0..y1` into `dst`: the candidates' window costs a row at a time, the first
+    /// minimum over them, its sub-pixel offset.
+    #[inline(always)]
+    fn run(&self, dst: &mut [f32], y0: usize, y1: usize) {
+        let (w, h) = (self.left.w, self.left.h);
+        let n_c = 2 * (2 * self.params.refine_radius as usize + 1);
+        let mut sink = RefineSink {
+            band: self,
+            dst,
+            y0,
+            best: vec![u32::MAX; w],
+        };
+        let r = self.params.window_radius as usize;
+        band_rows(w, h, r, y0, y1, n_c, self, &mut sink);
+    }
+}
+
+/// The winners of a band's rows, written as they stream out of [`band_rows`].
+struct RefineSink<'a, 'b> {
+    band: &'a RefineBand<'a>,
+    dst: &'b mut [f32],
+    y0: usize,
+    /// Per pixel of the current row: the best cost so far and its candidate.
+    best: Vec<u32>,
+}
+
+impl RowSink for RefineSink<'_, '_> {
+    #[inline(always)]
+    fn take(&mut self, y: usize, costs: &[u16]) {
+        let band = self.band;
+        let params = band.params;
+        let (coarse, cw, ch) = (band.coarse.disparity, band.coarse.width, band.coarse.height);
+        let (d_lo, d_hi) = band.range;
+        let along = band.partners[0].along;
+        let w = band.left.w;
+        let rr = params.refine_radius as i32;
+        let n_o = (2 * rr + 1) as usize;
+        // The first minimum over the candidates, a whole row at a time: the minimum of
+        // `cost << 16 | candidate` (the lowest candidate among equal costs), vectorised.
+        self.best.fill(u32::MAX);
+        for (c, plane) in costs.chunks_exact(w).enumerate() {
+            for (b, &v) in self.best.iter_mut().zip(plane) {
+                *b = (*b).min(u32::from(v) << 16 | c as u32);
+            }
+        }
+        let py = (y / 2).min(ch - 1);
+        let crow = &coarse[py * cw..(py + 1) * cw];
+        let hyps = [
+            &band.hypotheses[0][py * cw..(py + 1) * cw],
+            &band.hypotheses[1][py * cw..(py + 1) * cw],
+        ];
+        let dst = &mut self.dst[(y - self.y0) * w..(y - self.y0 + 1) * w];
+        for x in 0..w {
+            let px = (x / 2).min(cw - 1);
+            if !crow[px].is_finite() {
+                continue;
+            }
+            let (best, cb) = (
+                (self.best[x] >> 16) as u16,
+                (self.best[x] & 0xffff) as usize,
+            );
+            // Two hypotheses: no division.
+            let hyp = usize::from(cb >= n_o);
+            let kb = cb - hyp * n_o;
+            let d = hyps[hyp][px] + kb as i32 - rr;
+            let inside = match along {
+                Along::X => x as i32 >= d,
+                Along::Y => y as i32 >= d,
+            };
+            if d < d_lo || d > d_hi || !inside {
+                continue;
+            }
+            let sub = if params.subpixel && kb > 0 && kb + 1 < n_o {
+                equiangular(costs[(cb - 1) * w + x], best, costs[(cb + 1) * w + x])
+            } else {
+                0.0
+            };
+            dst[x] = d as f32 + sub;
+        }
+    }
 }
 
 /// Offset of the minimum of the symmetric V through `(−1, a)`, `(0, b)`, `(1, c)` (the
@@ -1165,25 +1513,41 @@ pub(crate) mod tests {
             p.truncate(w);
             predictions.push(p);
         }
-        let (mut fast, mut slow) = (vec![0u16; w], vec![0u16; w]);
+        let mut slow = vec![0u16; w];
         for partners in &layouts {
             for y in [0, 1, 7, h / 2, h - 2, h - 1] {
-                for d in [-60, -3, 0, 1, 5, 17, 52, 53, 60] {
-                    diff_row(&reference, partners, y, &mut fast, Shift::Row(d));
-                    diff_row_reference(&reference, partners, y, &mut slow, |_| d);
-                    assert_eq!(fast, slow, "row {y}, d {d}");
+                // The full search's candidates: one run over the row, consecutive disparities.
+                let whole = [Run {
+                    start: 0,
+                    end: w,
+                    shift: -60,
+                }];
+                let all = Candidates {
+                    hypotheses: &[&whole],
+                    first: 0,
+                    count: 121,
+                };
+                let mut fast = vec![0u16; all.len() * w];
+                diff_row(&reference, partners, y, &mut fast, all);
+                for (k, row) in fast.chunks_exact(w).enumerate() {
+                    diff_row_reference(&reference, partners, y, &mut slow, |_| k as i32 - 60);
+                    assert_eq!(row, &slow[..], "row {y}, d {}", k as i32 - 60);
                 }
-                for p in &predictions {
-                    for delta in [-2, 0, 2] {
-                        diff_row(
-                            &reference,
-                            partners,
-                            y,
-                            &mut fast,
-                            Shift::PerPixel(p, delta),
-                        );
+                // The refinement's: two hypotheses, a few offsets around each.
+                for pair in predictions.chunks_exact(2) {
+                    let runs = [runs_of(&pair[0]), runs_of(&pair[1])];
+                    let hypotheses = [&runs[0][..], &runs[1][..]];
+                    let candidates = Candidates {
+                        hypotheses: &hypotheses,
+                        first: -2,
+                        count: 5,
+                    };
+                    let mut fast = vec![0u16; candidates.len() * w];
+                    diff_row(&reference, partners, y, &mut fast, candidates);
+                    for (c, row) in fast.chunks_exact(w).enumerate() {
+                        let (p, delta) = (&pair[c / 5], (c % 5) as i32 - 2);
                         diff_row_reference(&reference, partners, y, &mut slow, |x| p[x] + delta);
-                        assert_eq!(fast, slow, "row {y}, delta {delta}");
+                        assert_eq!(row, &slow[..], "row {y}, candidate {c}");
                     }
                 }
             }
@@ -1191,24 +1555,110 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn band_costs_equal_naive_window_sums() {
-        let (w, h, r) = (23, 77, 3);
-        let src: Vec<u16> = (0..w * h).map(|i| ((i * 37) % 101) as u16).collect();
-        let row =
-            |_: usize, y: usize, out: &mut [u16]| out.copy_from_slice(&src[y * w..(y + 1) * w]);
-        let fast: Vec<u16> = bands(h)
-            .into_iter()
-            .flat_map(|(y0, y1)| band_costs(w, h, r, y0, y1, 1, &row))
-            .collect();
+    fn runs_cover_their_rows() {
+        let p = [3, 3, 3, -1, 7, 7, 2];
+        let runs = runs_of(&p);
+        assert_eq!(runs.len(), 4);
+        for run in &runs {
+            assert!(p[run.start..run.end].iter().all(|&v| v == run.shift));
+        }
+        assert_eq!(runs_of(&[]), vec![]);
+        // Children of a coarse row read parent min(x / 2, len - 1), for even and odd widths.
+        for w in [14, 15] {
+            let child: Vec<i32> = (0..w).map(|x| p[(x / 2).min(p.len() - 1)]).collect();
+            assert_eq!(child_runs(&p, w), runs_of(&child), "width {w}");
+        }
+    }
+
+    #[test]
+    fn min_max3_equals_the_naive_neighbourhood() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (w, h) = (9, 7);
+        let v: Vec<i32> = (0..w * h).map(|_| rng.random_range(-50..50)).collect();
+        let (lo, hi) = (min_max3(&v, w, h, i32::min), min_max3(&v, w, h, i32::max));
         for y in 0..h {
             for x in 0..w {
-                let mut s = 0;
-                for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
-                    for xx in x.saturating_sub(r)..=(x + r).min(w - 1) {
-                        s += u32::from(src[yy * w + xx]);
+                let around = (y.saturating_sub(1)..=(y + 1).min(h - 1)).flat_map(|yy| {
+                    (x.saturating_sub(1)..=(x + 1).min(w - 1)).map(move |xx| yy * w + xx)
+                });
+                let naive = around.map(|i| v[i]);
+                assert_eq!(lo[y * w + x], naive.clone().min().unwrap());
+                assert_eq!(hi[y * w + x], naive.max().unwrap());
+            }
+        }
+    }
+
+    #[test]
+    fn rounding_divisor_is_exact() {
+        for n in 2..=(15 * 15) {
+            let d = RoundingDivisor::new(n);
+            // Window sums of n pixels of at most 255.
+            for s in 0..=(255 * n) as u16 {
+                assert_eq!(d.div(s), (u32::from(s) + n / 2) / n, "{s} / {n}");
+            }
+        }
+    }
+
+    /// Set while a test compares the portable kernels with their AVX2 builds.
+    pub(super) static PORTABLE_ONLY: std::sync::atomic::AtomicBool =
+        std::sync::atomic::AtomicBool::new(false);
+
+    #[test]
+    fn avx2_builds_equal_the_portable_ones() {
+        use std::sync::atomic::Ordering;
+        let (l, r) = pair(200, 150, |x, y| 8.0 + 0.03 * x + 0.02 * y, 9);
+        let below = pair(200, 150, |_, y| 4.0 + 0.01 * y, 10).1;
+        let partners = [
+            Partner {
+                image: &r,
+                along: Along::X,
+                ratio: 1.0,
+            },
+            Partner {
+                image: &below,
+                along: Along::Y,
+                ratio: 1.5,
+            },
+        ];
+        let params = DisparityParams {
+            num_disparities: 32,
+            ..DisparityParams::default()
+        };
+        let run = || {
+            let pair = block_match(&l, &r, &params).unwrap().data;
+            let multi = block_match_multi(&l, &partners, &params).unwrap().data;
+            (pair, multi)
+        };
+        let fast = run();
+        PORTABLE_ONLY.store(true, Ordering::Relaxed);
+        let portable = run();
+        PORTABLE_ONLY.store(false, Ordering::Relaxed);
+        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fast.0), bits(&portable.0));
+        assert_eq!(bits(&fast.1), bits(&portable.1));
+    }
+
+    #[test]
+    fn band_costs_equal_naive_window_sums() {
+        let (w, h) = (23, 77);
+        let src: Vec<u16> = (0..w * h).map(|i| ((i * 37) % 101) as u16).collect();
+        let row = |y: usize, out: &mut [u16]| out.copy_from_slice(&src[y * w..(y + 1) * w]);
+        // Every radius the window sums unroll for, one beyond, and windows wider than the image.
+        for r in 0..=12 {
+            let fast: Vec<u16> = bands(h)
+                .into_iter()
+                .flat_map(|(y0, y1)| band_costs(w, h, r, y0, y1, 1, &row))
+                .collect();
+            for y in 0..h {
+                for x in 0..w {
+                    let mut s = 0;
+                    for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+                        for xx in x.saturating_sub(r)..=(x + r).min(w - 1) {
+                            s += u32::from(src[yy * w + xx]);
+                        }
                     }
+                    assert_eq!(u32::from(fast[y * w + x]), s, "r {r}: ({x}, {y})");
                 }
-                assert_eq!(u32::from(fast[y * w + x]), s, "({x}, {y})");
             }
         }
     }
