@@ -2010,43 +2010,48 @@ fn windowed_cost(
 
 /// Invalidates 4-connected regions (neighbours within `range`) smaller than `window` pixels.
 fn filter_speckles(disp: &mut [f32], w: usize, h: usize, window: usize, range: f32) {
-    let n = w * h;
-    let mut label = vec![0u32; n];
-    let mut next = 0u32;
-    let mut stack = Vec::new();
-    let mut members = Vec::new();
-    for start in 0..n {
-        if label[start] != 0 || !disp[start].is_finite() {
+    // A flood fill from each unvisited valid pixel; positions travel as (x, y) (no division
+    // per pixel), and a region's members are kept only while it is still small enough to go.
+    let mut visited: Vec<bool> = disp.iter().map(|d| !d.is_finite()).collect();
+    let mut stack: Vec<(u32, u32)> = Vec::new();
+    let mut members: Vec<usize> = Vec::with_capacity(window);
+    for start in 0..w * h {
+        if visited[start] {
             continue;
         }
-        next += 1;
-        label[start] = next;
-        stack.push(start);
+        visited[start] = true;
+        stack.push(((start % w) as u32, (start / w) as u32));
         members.clear();
-        while let Some(i) = stack.pop() {
-            members.push(i);
-            let (x, y) = (i % w, i / w);
+        let mut size = 0usize;
+        while let Some((x, y)) = stack.pop() {
+            let (x, y) = (x as usize, y as usize);
+            let i = y * w + x;
+            size += 1;
+            if size < window {
+                members.push(i);
+            }
             let di = disp[i];
-            let mut visit = |j: usize| {
-                if label[j] == 0 && disp[j].is_finite() && (disp[j] - di).abs() <= range {
-                    label[j] = next;
-                    stack.push(j);
+            let mut visit = |j: usize, x: usize, y: usize| {
+                // Invalid pixels were marked visited up front.
+                if !visited[j] && (disp[j] - di).abs() <= range {
+                    visited[j] = true;
+                    stack.push((x as u32, y as u32));
                 }
             };
             if x > 0 {
-                visit(i - 1);
+                visit(i - 1, x - 1, y);
             }
             if x + 1 < w {
-                visit(i + 1);
+                visit(i + 1, x + 1, y);
             }
             if y > 0 {
-                visit(i - w);
+                visit(i - w, x, y - 1);
             }
             if y + 1 < h {
-                visit(i + w);
+                visit(i + w, x, y + 1);
             }
         }
-        if members.len() < window {
+        if size < window {
             for &i in &members {
                 disp[i] = f32::INFINITY;
             }
@@ -2154,6 +2159,80 @@ fn upsample2_fill(coarse: &[f32], w2: usize, h2: usize, w: usize, h: usize) -> V
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::rngs::ChaCha8Rng;
+    use rand::{RngExt, SeedableRng};
+
+    /// The first flood fill, kept as the reference of [`filter_speckles`].
+    fn filter_speckles_reference(disp: &mut [f32], w: usize, h: usize, window: usize, range: f32) {
+        let n = w * h;
+        let mut label = vec![0u32; n];
+        let mut next = 0u32;
+        let mut stack = Vec::new();
+        let mut members = Vec::new();
+        for start in 0..n {
+            if label[start] != 0 || !disp[start].is_finite() {
+                continue;
+            }
+            next += 1;
+            label[start] = next;
+            stack.push(start);
+            members.clear();
+            while let Some(i) = stack.pop() {
+                members.push(i);
+                let (x, y) = (i % w, i / w);
+                let di = disp[i];
+                let mut visit = |j: usize| {
+                    if label[j] == 0 && disp[j].is_finite() && (disp[j] - di).abs() <= range {
+                        label[j] = next;
+                        stack.push(j);
+                    }
+                };
+                if x > 0 {
+                    visit(i - 1);
+                }
+                if x + 1 < w {
+                    visit(i + 1);
+                }
+                if y > 0 {
+                    visit(i - w);
+                }
+                if y + 1 < h {
+                    visit(i + w);
+                }
+            }
+            if members.len() < window {
+                for &i in &members {
+                    disp[i] = f32::INFINITY;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn speckle_filter_equals_the_first_flood_fill() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let (w, h) = (61, 47);
+        for round in 0..20 {
+            // Piecewise disparities with noise, holes and isolated specks.
+            let d: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    match rng.random_range(0..20) {
+                        0 => f32::INFINITY,
+                        1 => rng.random_range(0.0..60.0),
+                        _ => ((x / 9 + y / 7) % 5) as f32 * 3.0 + rng.random_range(0.0..1.5),
+                    }
+                })
+                .collect();
+            for (window, range) in [(1, 1.0), (4, 1.0), (25, 2.0), (100, 0.5), (10_000, 2.0)] {
+                let (mut a, mut b) = (d.clone(), d.clone());
+                filter_speckles(&mut a, w, h, window, range);
+                filter_speckles_reference(&mut b, w, h, window, range);
+                let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a), bits(&b), "round {round}, window {window}");
+            }
+        }
+    }
 
     /// Deterministic smooth random texture sampled at real coordinates (bilinear on a
     /// blurred noise grid).
