@@ -4,16 +4,15 @@
 //! `StereoSGBM` scores on these files on this project's machine.
 //!
 //! Run with `REEFMAP_DATA=/path/to/data cargo test --release --test sgm_middlebury -- --ignored`
-//! (`--nocapture` shows the table and the timings).
+//! (`--nocapture` shows the table). Compute time is a benchmark: `cargo bench --bench stereo`.
 
 mod common;
 
 use std::path::PathBuf;
-use std::time::Instant;
 
 use image::GrayImage;
 use reefmap::stereo::DisparityMap;
-use reefmap::stereo::sgm::{SgmParams, SgmSearch, census_sgm, pyramid_census_sgm, sgm_disparity};
+use reefmap::stereo::sgm::{SgmParams, SgmSearch, sgm_disparity};
 
 struct Pair {
     name: &'static str,
@@ -168,8 +167,9 @@ fn cones_bad2_beats_sgbm() {
     check("cones");
 }
 
-/// The full table: full range and pyramid, with and without the fill (prints; the bounds are
-/// asserted by the tests above for the default).
+/// The full table: full range and pyramid, with and without the fill (printed with
+/// `--nocapture`). Both searches with the fill must beat SGBM on every pair; without the fill
+/// holes count as errors, so those columns are only shown.
 #[test]
 #[ignore = "needs REEFMAP_DATA"]
 fn middlebury_table() {
@@ -187,51 +187,20 @@ fn middlebury_table() {
                     ..params(p)
                 };
                 let disp = sgm_disparity(&left, &right, &params).expect("census SGM");
-                line += &format!(" {:6.2}", 100.0 * bad2(&disp, &truth));
-                if !fill {
+                let bad = bad2(&disp, &truth);
+                line += &format!(" {:6.2}", 100.0 * bad);
+                if fill {
+                    assert!(
+                        bad < p.sgbm_bad2,
+                        "{} {search:?}: bad-2 {bad:.4} not below SGBM's {}",
+                        p.name,
+                        p.sgbm_bad2
+                    );
+                } else {
                     line += &format!(" ({:.1})", 100.0 * disp.valid_fraction());
                 }
             }
         }
         eprintln!("{line}");
     }
-}
-
-fn median_ms(mut f: impl FnMut()) -> f64 {
-    f(); // warm-up (page faults, thread pool)
-    let mut t: Vec<f64> = (0..5)
-        .map(|_| {
-            let t0 = Instant::now();
-            f();
-            t0.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[2]
-}
-
-/// Compute time at 640x480 with 64 disparities (teddy resized), median of 5 runs. Prints only.
-#[test]
-#[ignore = "needs REEFMAP_DATA; a timing, run alone with --release --nocapture"]
-fn timing_640x480_64_disparities() {
-    let p = pair("teddy");
-    let (left, right, _) = load(p);
-    let resize = |img: &GrayImage| {
-        image::imageops::resize(img, 640, 480, image::imageops::FilterType::Triangle)
-    };
-    let (left, right) = (resize(&left), resize(&right));
-    let params = SgmParams {
-        num_disparities: 64,
-        ..SgmParams::default()
-    };
-    let full = median_ms(|| {
-        std::hint::black_box(census_sgm(&left, &right, &params).expect("census SGM"));
-    });
-    let pyramid = median_ms(|| {
-        std::hint::black_box(pyramid_census_sgm(&left, &right, &params).expect("census SGM"));
-    });
-    eprintln!(
-        "640x480, 64 disparities, {} threads: full {full:.1} ms, pyramid {pyramid:.1} ms",
-        rayon::current_num_threads()
-    );
 }
