@@ -1631,11 +1631,43 @@ fn step<const ADD: bool>(
     s: &mut [u16],
 ) -> u16 {
     let n = c.len();
+    // The usual band widths as fixed-size arrays: straight-line vector code.
+    match n {
+        16 => return step_n::<ADD, 16>(c, prev, min_q, p1, p2, out, s),
+        32 => return step_n::<ADD, 32>(c, prev, min_q, p1, p2, out, s),
+        _ => {}
+    }
     let (out, s) = (&mut out[..n], &mut s[..n]);
     let (pm, pc, pp) = (&prev[..n], &prev[1..n + 1], &prev[2..n + 2]);
     let base = min_q + p2;
     let mut m = u16::MAX;
     for k in 0..n {
+        let v = pc[k].min(pm[k].min(pp[k]) + p1).min(base);
+        let l = c[k] + v - min_q;
+        out[k] = l;
+        s[k] = if ADD { s[k] + l } else { l };
+        m = m.min(l);
+    }
+    m
+}
+
+/// [`step`] for a band of exactly `N` disparities.
+#[inline(always)]
+fn step_n<const ADD: bool, const N: usize>(
+    c: &[u16],
+    prev: &[u16],
+    min_q: u16,
+    p1: u16,
+    p2: u16,
+    out: &mut [u16],
+    s: &mut [u16],
+) -> u16 {
+    // Slices of a constant length: the loop below has no bounds checks and no remainder.
+    let (c, out, s) = (&c[..N], &mut out[..N], &mut s[..N]);
+    let (pm, pc, pp) = (&prev[..N], &prev[1..N + 1], &prev[2..N + 2]);
+    let base = min_q + p2;
+    let mut m = u16::MAX;
+    for k in 0..N {
         let v = pc[k].min(pm[k].min(pp[k]) + p1).min(base);
         let l = c[k] + v - min_q;
         out[k] = l;
