@@ -719,7 +719,8 @@ fn full_search(
     let r = params.window_radius as usize;
     // The whole (small) volume, [k][y][x]: the right-to-left search reads it diagonally.
     let volume = cost_volume(left, partners, d_min, n_d, r);
-    let texture = texture_map(left, r);
+    // Off by default: no texture map, no second-best search.
+    let texture = (params.min_texture > 0.0).then(|| texture_map(left, r));
     let window_px = ((2 * r + 1) * (2 * r + 1)) as f32;
     let cost = |k: usize, i: usize| volume[k * w * h + i];
     // Reverse winners, from the first partner alone: its pixel q matches reference pixel
@@ -732,6 +733,26 @@ fn full_search(
         &first_volume
     };
     let along = partners[0].along;
+    // Per pixel, the key `cost << 16 | k` of its first minimum over the disparities (lowest k
+    // among equal costs), for the reference image from the volume and for the first partner's
+    // image from its volume read diagonally (its pixel q matches reference pixel q + d along
+    // the pair's direction), a row at a time.
+    let mut forward = vec![u32::MAX; w * h];
+    let mut reverse = vec![u32::MAX; w * h];
+    let winners = Winners {
+        volume: &volume,
+        first,
+        w,
+        h,
+        d_min,
+        n_d,
+        along,
+    };
+    forward
+        .par_chunks_mut(w)
+        .zip(reverse.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (f, r))| winners.row_dispatch(y, f, r));
     let step = |x: usize, y: usize, d: i32| -> Option<usize> {
         let (xx, yy) = match along {
             Along::X => (x as i32 + d, y as i32),
@@ -740,51 +761,37 @@ fn full_search(
         (xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h)
             .then(|| yy as usize * w + xx as usize)
     };
-    let reverse_best: Vec<i32> = (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            let (x, y) = (i % w, i / w);
-            let mut best = (u16::MAX, -1);
-            for k in 0..n_d {
-                if let Some(j) = step(x, y, d_min + k as i32) {
-                    let c = first[k * w * h + j];
-                    if c < best.0 {
-                        best = (c, k as i32);
-                    }
-                }
-            }
-            best.1
-        })
-        .collect();
     (0..w * h)
         .into_par_iter()
         .map(|i| {
             let (x, y) = (i % w, i / w);
-            let mut best = (u16::MAX, 0usize);
-            for k in 0..n_d {
-                let c = cost(k, i);
-                if c < best.0 {
-                    best = (c, k);
+            let (c_best, k) = ((forward[i] >> 16) as u16, (forward[i] & 0xffff) as usize);
+            if params.uniqueness > 0.0 {
+                let second = (0..n_d)
+                    .filter(|&j| j + 1 < k || j > k + 1)
+                    .map(|j| cost(j, i))
+                    .min()
+                    .unwrap_or(u16::MAX);
+                if (c_best as f32) > (1.0 - params.uniqueness) * second as f32 {
+                    return f32::INFINITY;
                 }
             }
-            let (c_best, k) = best;
-            let second = (0..n_d)
-                .filter(|&j| j + 1 < k || j > k + 1)
-                .map(|j| cost(j, i))
-                .min()
-                .unwrap_or(u16::MAX);
-            if (c_best as f32) > (1.0 - params.uniqueness) * second as f32 {
-                return f32::INFINITY;
-            }
-            if texture[i] < params.min_texture * window_px {
+            if texture
+                .as_ref()
+                .is_some_and(|t| t[i] < params.min_texture * window_px)
+            {
                 return f32::INFINITY;
             }
             let d = d_min + k as i32;
             let Some(q) = step(x, y, -d) else {
                 return f32::INFINITY;
             };
-            let back = reverse_best[q];
-            if back < 0 || ((back - k as i32).abs() as f32) > params.lr_tolerance_px {
+            // No disparity of the partner's pixel stays inside the reference image: no match.
+            let back = (reverse[q] != u32::MAX).then_some((reverse[q] & 0xffff) as i32);
+            let Some(back) = back else {
+                return f32::INFINITY;
+            };
+            if ((back - k as i32).abs() as f32) > params.lr_tolerance_px {
                 return f32::INFINITY;
             }
             let sub = if params.subpixel && k > 0 && k + 1 < n_d {
@@ -795,6 +802,76 @@ fn full_search(
             d as f32 + sub
         })
         .collect()
+}
+
+/// The winners of the full search (see [`full_search`]): volumes `[k][y][x]`.
+struct Winners<'a> {
+    volume: &'a [u16],
+    first: &'a [u16],
+    w: usize,
+    h: usize,
+    d_min: i32,
+    n_d: usize,
+    along: Along,
+}
+
+impl Winners<'_> {
+    /// [`Self::row`], compiled for AVX2 where the CPU has it.
+    fn row_dispatch(&self, y: usize, forward: &mut [u32], reverse: &mut [u32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if use_avx2() {
+                // SAFETY: `row_avx2` needs only AVX2, detected just above.
+                unsafe { self.row_avx2(y, forward, reverse) };
+                return;
+            }
+        }
+        self.row(y, forward, reverse);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn row_avx2(&self, y: usize, forward: &mut [u32], reverse: &mut [u32]) {
+        self.row(y, forward, reverse);
+    }
+
+    /// Row `y`'s minimum keys `cost << 16 | k` over the disparities (`u32::MAX`: none).
+    #[inline(always)]
+    fn row(&self, y: usize, forward: &mut [u32], reverse: &mut [u32]) {
+        let (w, h) = (self.w, self.h);
+        let key = |c: u16, k: usize| u32::from(c) << 16 | k as u32;
+        for k in 0..self.n_d {
+            let plane = k * w * h;
+            let row = &self.volume[plane + y * w..plane + (y + 1) * w];
+            for (b, &c) in forward.iter_mut().zip(row) {
+                *b = (*b).min(key(c, k));
+            }
+            let d = self.d_min + k as i32;
+            match self.along {
+                Along::X => {
+                    // Partner pixel x matches reference pixel x + d: inside for x in [-d, w - d).
+                    let lo = (-i64::from(d)).clamp(0, w as i64) as usize;
+                    let hi = (w as i64 - i64::from(d)).clamp(lo as i64, w as i64) as usize;
+                    if hi > lo {
+                        let src = (plane + y * w) as i64 + lo as i64 + i64::from(d);
+                        let shifted = &self.first[src as usize..src as usize + (hi - lo)];
+                        for (b, &c) in reverse[lo..hi].iter_mut().zip(shifted) {
+                            *b = (*b).min(key(c, k));
+                        }
+                    }
+                }
+                Along::Y => {
+                    let yy = y as i64 + i64::from(d);
+                    if yy >= 0 && (yy as usize) < h {
+                        let src = plane + yy as usize * w;
+                        for (b, &c) in reverse.iter_mut().zip(&self.first[src..src + w]) {
+                            *b = (*b).min(key(c, k));
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Windowed sum of absolute horizontal gradients of the reference image.
@@ -836,40 +913,53 @@ fn refine(
     let (w, h) = (left.w, left.h);
     // Prediction: twice the coarse disparity at the parent pixel; invalid parents take the
     // nearest valid disparity on their row for the search, and stay invalid.
-    let mut filled = coarse.to_vec();
-    filled.par_chunks_mut(cw).for_each(fill_row);
     // Two hypotheses per pixel: the smallest and the largest doubled disparity among the 3x3
     // parents, so that a pixel next to a depth edge can take either side's surface (a single
     // parent would drag the background's disparity over the foreground's edge, or back).
-    // Kept at the coarse level: child `(x, y)` reads parent `(x / 2, y / 2)` (clamped).
-    let hypotheses: [Vec<i32>; 2] = {
-        // The 3x3 minimum and maximum (separable; rounding the doubled disparity first
-        // commutes with both).
-        let doubled = |d: f32, invalid: i32| {
-            if d.is_finite() {
-                (2.0 * d).round() as i32
-            } else {
-                invalid
+    // Kept at the coarse level: child `(x, y)` reads parent `(x / 2, y / 2)` (clamped). The
+    // 3x3 minimum and maximum are separable, and rounding the doubled disparity first commutes
+    // with both. Two passes over the coarse rows: along the rows, then down the columns with
+    // each row's runs at full resolution.
+    let (mut lo_h, mut hi_h) = (vec![0i32; cw * ch], vec![0i32; cw * ch]);
+    lo_h.par_chunks_mut(cw)
+        .zip(hi_h.par_chunks_mut(cw))
+        .zip(coarse.par_chunks(cw))
+        .for_each(|((lo, hi), row)| {
+            let mut filled = row.to_vec();
+            fill_row(&mut filled);
+            let doubled = |d: f32, invalid: i32| {
+                if d.is_finite() {
+                    (2.0 * d).round() as i32
+                } else {
+                    invalid
+                }
+            };
+            let lo_d: Vec<i32> = filled.iter().map(|&d| doubled(d, i32::MAX)).collect();
+            let hi_d: Vec<i32> = filled.iter().map(|&d| doubled(d, i32::MIN)).collect();
+            along_row3(&lo_d, lo, i32::min);
+            along_row3(&hi_d, hi, i32::max);
+        });
+    let (mut coarse_lo, mut coarse_hi) = (vec![0i32; cw * ch], vec![0i32; cw * ch]);
+    let mut runs: [Vec<Vec<Run>>; 2] = [vec![Vec::new(); ch], vec![Vec::new(); ch]];
+    let [runs_lo, runs_hi] = &mut runs;
+    coarse_lo
+        .par_chunks_mut(cw)
+        .zip(coarse_hi.par_chunks_mut(cw))
+        .zip(runs_lo.par_iter_mut().zip(runs_hi.par_iter_mut()))
+        .enumerate()
+        .for_each(|(py, ((lo, hi), (run_lo, run_hi)))| {
+            down_column3(three_rows(&lo_h, cw, ch, py), lo, i32::min);
+            down_column3(three_rows(&hi_h, cw, ch, py), hi, i32::max);
+            // No valid parent in the 3x3: the bottom of the range, for both.
+            for (l, h) in lo.iter_mut().zip(hi.iter_mut()) {
+                if *l == i32::MAX {
+                    (*l, *h) = (d_lo, d_lo);
+                }
             }
-        };
-        let lo: Vec<i32> = filled.par_iter().map(|&d| doubled(d, i32::MAX)).collect();
-        let hi: Vec<i32> = filled.par_iter().map(|&d| doubled(d, i32::MIN)).collect();
-        let lo = min_max3(&lo, cw, ch, i32::min);
-        let hi = min_max3(&hi, cw, ch, i32::max);
-        // No valid parent in the 3x3: the bottom of the range, for both.
-        let none = lo.iter().map(|&a| a == i32::MAX);
-        let coarse_hi = none.zip(&hi).map(|(n, &b)| if n { d_lo } else { b });
-        let coarse_hi = coarse_hi.collect();
-        let coarse_lo = lo
-            .iter()
-            .map(|&a| if a == i32::MAX { d_lo } else { a })
-            .collect();
-        [coarse_lo, coarse_hi]
-    };
-    // Each row of each hypothesis as runs of equal disparity at full resolution.
-    let runs: [Vec<Vec<Run>>; 2] = hypotheses
-        .each_ref()
-        .map(|p| p.par_chunks(cw).map(|row| child_runs(row, w)).collect());
+            *run_lo = child_runs(lo, w);
+            *run_hi = child_runs(hi, w);
+        });
+    let hypotheses = [coarse_lo, coarse_hi];
     let band = RefineBand {
         left,
         partners,
@@ -904,38 +994,55 @@ fn child_runs(parents: &[i32], w: usize) -> Vec<Run> {
     runs
 }
 
-/// `f` over each pixel's 3x3 neighbourhood (clipped at the borders) of a `w x h` image, as a
-/// pass along the rows and one down the columns.
-fn min_max3(v: &[i32], w: usize, h: usize, f: impl Fn(i32, i32) -> i32 + Copy + Sync) -> Vec<i32> {
-    let mut rows = v.to_vec();
-    let along = rows.par_chunks_exact_mut(w).zip(v.par_chunks_exact(w));
-    along.for_each(|(out, src)| {
-        for x in 0..w {
-            let mut m = src[x];
-            if x > 0 {
-                m = f(m, src[x - 1]);
-            }
-            if x + 1 < w {
-                m = f(m, src[x + 1]);
-            }
-            out[x] = m;
+/// `out[x] = f(src[x - 1], src[x], src[x + 1])`, clipped at the ends.
+fn along_row3(src: &[i32], out: &mut [i32], f: impl Fn(i32, i32) -> i32) {
+    let n = src.len();
+    for x in 0..n {
+        let mut m = src[x];
+        if x > 0 {
+            m = f(m, src[x - 1]);
         }
-    });
-    let mut out = rows.clone();
-    out.par_chunks_exact_mut(w)
-        .enumerate()
-        .for_each(|(y, row)| {
-            if y > 0 {
-                for (o, &a) in row.iter_mut().zip(&rows[(y - 1) * w..y * w]) {
-                    *o = f(*o, a);
-                }
-            }
-            if y + 1 < h {
-                for (o, &a) in row.iter_mut().zip(&rows[(y + 1) * w..(y + 2) * w]) {
-                    *o = f(*o, a);
-                }
-            }
-        });
+        if x + 1 < n {
+            m = f(m, src[x + 1]);
+        }
+        out[x] = m;
+    }
+}
+
+/// Row `y` of a `w x h` image and the rows above and below it where they exist.
+type ThreeRows<'a> = (Option<&'a [i32]>, &'a [i32], Option<&'a [i32]>);
+
+fn three_rows(v: &[i32], w: usize, h: usize, y: usize) -> ThreeRows<'_> {
+    let row = |y: usize| &v[y * w..(y + 1) * w];
+    (
+        y.checked_sub(1).map(row),
+        row(y),
+        (y + 1 < h).then(|| row(y + 1)),
+    )
+}
+
+/// `out = f(above, row, below)` element-wise, for the rows that exist.
+fn down_column3((above, row, below): ThreeRows<'_>, out: &mut [i32], f: impl Fn(i32, i32) -> i32) {
+    out.copy_from_slice(row);
+    for other in [above, below].into_iter().flatten() {
+        for (o, &a) in out.iter_mut().zip(other) {
+            *o = f(*o, a);
+        }
+    }
+}
+
+/// `f` over each pixel's 3x3 neighbourhood (clipped at the borders) of a `w x h` image, as
+/// [`refine`] composes it: along the rows, then down the columns.
+#[cfg(test)]
+fn min_max3(v: &[i32], w: usize, h: usize, f: impl Fn(i32, i32) -> i32 + Copy) -> Vec<i32> {
+    let mut rows = vec![0; v.len()];
+    for (out, src) in rows.chunks_exact_mut(w).zip(v.chunks_exact(w)) {
+        along_row3(src, out, f);
+    }
+    let mut out = vec![0; v.len()];
+    for y in 0..h {
+        down_column3(three_rows(&rows, w, h, y), &mut out[y * w..(y + 1) * w], f);
+    }
     out
 }
 
@@ -1595,6 +1702,58 @@ pub(crate) mod tests {
             // Window sums of n pixels of at most 255.
             for s in 0..=(255 * n) as u16 {
                 assert_eq!(d.div(s), (u32::from(s) + n / 2) / n, "{s} / {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn full_search_winners_equal_the_per_pixel_search() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let (w, h, n_d) = (37, 23, 11);
+        // Few distinct costs, so that ties (the first minimum wins) are common.
+        let volume: Vec<u16> = (0..n_d * w * h).map(|_| rng.random_range(0..6)).collect();
+        let first: Vec<u16> = (0..n_d * w * h).map(|_| rng.random_range(0..6)).collect();
+        for along in [Along::X, Along::Y] {
+            for d_min in [-30, -4, 0, 3, 30] {
+                let winners = Winners {
+                    volume: &volume,
+                    first: &first,
+                    w,
+                    h,
+                    d_min,
+                    n_d,
+                    along,
+                };
+                for y in 0..h {
+                    let (mut f, mut r) = (vec![u32::MAX; w], vec![u32::MAX; w]);
+                    winners.row(y, &mut f, &mut r);
+                    for x in 0..w {
+                        // The forward winner: the first minimum over k of the pixel's costs.
+                        let costs = (0..n_d).map(|k| volume[(k * h + y) * w + x]);
+                        let best = costs.clone().min().unwrap();
+                        let k = costs.clone().position(|c| c == best).unwrap();
+                        assert_eq!(f[x], u32::from(best) << 16 | k as u32);
+                        // The reverse one: partner pixel (x, y) against reference pixel
+                        // (x, y) + d along the pair, where that is inside the image.
+                        let mut back = (u16::MAX, -1);
+                        for k in 0..n_d {
+                            let d = d_min + k as i32;
+                            let (xx, yy) = match along {
+                                Along::X => (x as i32 + d, y as i32),
+                                Along::Y => (x as i32, y as i32 + d),
+                            };
+                            if xx < 0 || yy < 0 || xx >= w as i32 || yy >= h as i32 {
+                                continue;
+                            }
+                            let c = first[(k * h + yy as usize) * w + xx as usize];
+                            if c < back.0 {
+                                back = (c, k as i32);
+                            }
+                        }
+                        let got = (r[x] != u32::MAX).then_some((r[x] & 0xffff) as i32);
+                        assert_eq!(got.unwrap_or(-1), back.1, "{along:?} {d_min} ({x}, {y})");
+                    }
+                }
             }
         }
     }
