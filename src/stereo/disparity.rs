@@ -138,47 +138,56 @@ impl Plane {
         }
     }
 
-    /// The local-contrast image the costs compare: `128 + I - mean_(2r+1)²(I)`, clamped.
-    /// Subtracting the local mean removes the brightness and gain differences between
-    /// cameras (underwater housings, vignetting, auto-exposure) that plain SAD would pay for,
-    /// as OpenCV StereoBM's prefilter does.
-    fn prefiltered(&self, r: usize) -> Self {
-        let mut px = vec![0u8; self.w * self.h];
-        px.par_chunks_mut(BAND_ROWS * self.w)
-            .zip(bands(self.h))
-            .for_each(|(dst, (y0, y1))| {
-                let mut band = Prefilter {
-                    plane: self,
-                    r,
-                    dst,
-                    y0,
-                };
-                band.run_dispatch(y1);
-            });
-        Self {
-            w: self.w,
-            h: self.h,
-            px,
-        }
-    }
-
+    /// The 2x2 box average (the next pyramid level).
     fn half(&self) -> Self {
         let (w, h) = (self.w / 2, self.h / 2);
         let mut px = vec![0u8; w * h];
-        px.par_chunks_mut(w.max(1))
-            .enumerate()
-            .for_each(|(y, row)| {
-                let (a, b) = (&self.px[2 * y * self.w..], &self.px[(2 * y + 1) * self.w..]);
-                for (x, out) in row.iter_mut().enumerate() {
-                    let s = u16::from(a[2 * x])
-                        + u16::from(a[2 * x + 1])
-                        + u16::from(b[2 * x])
-                        + u16::from(b[2 * x + 1]);
-                    *out = ((s + 2) / 4) as u8;
-                }
-            });
+        for (y, row) in px.chunks_exact_mut(w.max(1)).enumerate() {
+            let (a, b) = (&self.px[2 * y * self.w..], &self.px[(2 * y + 1) * self.w..]);
+            for (x, out) in row.iter_mut().enumerate() {
+                let s = u16::from(a[2 * x])
+                    + u16::from(a[2 * x + 1])
+                    + u16::from(b[2 * x])
+                    + u16::from(b[2 * x + 1]);
+                *out = ((s + 2) / 4) as u8;
+            }
+        }
         Self { w, h, px }
     }
+}
+
+/// Every plane of every pyramid as the local-contrast image the costs compare:
+/// `128 + I - mean_(2r+1)²(I)`, clamped. Subtracting the local mean removes the brightness and
+/// gain differences between cameras (underwater housings, vignetting, auto-exposure) that plain
+/// SAD would pay for, as OpenCV StereoBM's prefilter does. The bands of all the planes run in
+/// one parallel call.
+fn prefilter_all(pyramids: Vec<Vec<Plane>>, r: usize) -> Vec<Vec<Plane>> {
+    let mut out: Vec<Vec<Plane>> = pyramids
+        .iter()
+        .map(|levels| {
+            levels
+                .iter()
+                .map(|p| Plane {
+                    w: p.w,
+                    h: p.h,
+                    px: vec![0; p.w * p.h],
+                })
+                .collect()
+        })
+        .collect();
+    let mut tasks = Vec::new();
+    for (src_levels, dst_levels) in pyramids.iter().zip(out.iter_mut()) {
+        for (plane, dst) in src_levels.iter().zip(dst_levels.iter_mut()) {
+            let chunks = dst.px.chunks_mut((BAND_ROWS * plane.w).max(1));
+            for (dst, (y0, y1)) in chunks.zip(bands(plane.h)) {
+                tasks.push((plane, dst, y0, y1));
+            }
+        }
+    }
+    tasks
+        .into_par_iter()
+        .for_each(|(plane, dst, y0, y1)| Prefilter { plane, r, dst, y0 }.run_dispatch(y1));
+    out
 }
 
 /// Rounded division `(s + n / 2) / n` of window sums (`s + n / 2 < 2^16`, `n >= 2`) by a
@@ -206,7 +215,7 @@ impl RoundingDivisor {
     }
 }
 
-/// One band of [`Plane::prefiltered`]: the window sums of the raw intensities stream in, the
+/// One band of [`prefilter_all`]: the window sums of the raw intensities stream in, the
 /// local-contrast rows go out.
 struct Prefilter<'a, 'b> {
     plane: &'a Plane,
@@ -1340,46 +1349,37 @@ pub fn block_match_multi(
             levels,
         });
     }
-    let mut lp = vec![Plane::from_image(reference)];
-    let mut pp = vec![
-        partners
-            .iter()
-            .map(|p| PartnerPlane {
-                plane: Plane::from_image(p.image),
-                along: p.along,
-                ratio: p.ratio,
-            })
-            .collect::<Vec<_>>(),
-    ];
-    for _ in 0..levels {
-        let l = lp[lp.len() - 1].half();
-        let next = pp[pp.len() - 1]
-            .iter()
-            .map(|p| PartnerPlane {
-                plane: p.plane.half(),
-                along: p.along,
-                ratio: p.ratio,
-            })
-            .collect();
-        lp.push(l);
-        pp.push(next);
-    }
+    // Every image's pyramid (one task per image), then every plane's prefilter (one task per
+    // band of any plane): two parallel calls in all.
+    let images: Vec<&GrayImage> = std::iter::once(reference)
+        .chain(partners.iter().map(|p| p.image))
+        .collect();
+    let mut pyramids: Vec<Vec<Plane>> = images
+        .par_iter()
+        .map(|img| {
+            let mut levels_of = vec![Plane::from_image(img)];
+            for _ in 0..levels {
+                let next = levels_of[levels_of.len() - 1].half();
+                levels_of.push(next);
+            }
+            levels_of
+        })
+        .collect();
     if let Some(r) = params.prefilter_radius {
-        let r = r as usize;
-        lp = lp.iter().map(|p| p.prefiltered(r)).collect();
-        pp = pp
-            .iter()
-            .map(|level| {
-                level
-                    .iter()
-                    .map(|p| PartnerPlane {
-                        plane: p.plane.prefiltered(r),
-                        along: p.along,
-                        ratio: p.ratio,
-                    })
-                    .collect()
-            })
-            .collect();
+        pyramids = prefilter_all(pyramids, r as usize);
+    }
+    let mut pyramids = pyramids.into_iter();
+    let lp = pyramids.next().unwrap_or_default();
+    // pp[level][partner]
+    let mut pp: Vec<Vec<PartnerPlane>> = (0..=levels).map(|_| Vec::new()).collect();
+    for (p, planes) in partners.iter().zip(pyramids) {
+        for (level, plane) in planes.into_iter().enumerate() {
+            pp[level].push(PartnerPlane {
+                plane,
+                along: p.along,
+                ratio: p.ratio,
+            });
+        }
     }
     let scale = 1i32 << levels;
     let d_min_c = params.min_disparity.div_euclid(scale);
