@@ -21,6 +21,17 @@
 //! Conventions as in [`super`]: reference (left) pixel `(x, y)` matches `(x - d, y)`.
 //! Every step is integer arithmetic up to the final parabola, so the rayon-parallel rows give
 //! the result of a serial run bit for bit.
+//!
+//! # Speed
+//!
+//! The finer levels never hold a cost volume: bands of rows stream their candidates' window
+//! sums a row at a time (`band_rows`: `(2r+2)` rows of differences and column sums per
+//! candidate, cache-resident), and each row's winner is taken as it comes out. A prediction
+//! row is cut once into runs of equal disparity, which every offset reads as contiguous slices.
+//! On x86-64 the refinement, the prefilter and the full search's winners run in AVX2 builds of
+//! the same code where the CPU has AVX2 (detected at run time; a test holds them equal to the
+//! portable builds). 640x480 with 64 disparities: see the benchmark `cargo bench --bench
+//! stereo` and the figures in the issue notes.
 
 use image::GrayImage;
 use rayon::prelude::*;
@@ -671,11 +682,20 @@ const TRUNCATE_MULTI: u16 = 24;
 /// Cost of a pixel whose match falls outside the other image.
 const OUT_OF_IMAGE: u16 = 64;
 
+/// With several partners, the cost of a pixel whose match falls outside one partner's image:
+/// a quarter of the truncation, about what a right match costs, so that a pair which cannot
+/// see the point neither votes for nor against a disparity, and the pairs that see it decide
+/// (as the quality mode does). The full truncation made the strips one partner does not see
+/// prefer the disparities that keep the match inside, which are wrong there: bad-1 over whole
+/// frames of the default dive 26.6 % fused against 21.8 % for the pair; with a quarter,
+/// 20.5 %.
+const OUTSIDE_MULTI: u16 = TRUNCATE_MULTI / 4;
+
 /// The truncation of each pair's absolute difference and the cost of a match outside a
 /// partner's image, for `partners` partners.
 fn cost_limits(partners: usize) -> (u16, u16) {
     if partners > 1 {
-        (TRUNCATE_MULTI, TRUNCATE_MULTI)
+        (TRUNCATE_MULTI, OUTSIDE_MULTI)
     } else {
         (u16::MAX, OUT_OF_IMAGE)
     }

@@ -124,7 +124,8 @@
 //! `reefmap stereo --calib` on five frames of `reefmap simulate` (1, 5, 10, 15, 19 s), bad-1
 //! over the pixels both partners see / over the whole frame (4 px border): quality pair 4.26 /
 //! 9.61 %, quality trinocular 1.91 / 2.12 %, fast trinocular 14.47 / 26.62 % (fast pair 16.61 /
-//! 21.79 %). Compute time at 640x480x64 (`--repeat 5`, median of 8 alternating runs, load 3-5):
+//! 21.79 %); over the whole frame the fast trinocular went to 20.46 % once a match outside one
+//! partner cost it a quarter of the truncation. Compute time at 640x480x64 (`--repeat 5`, median of 8 alternating runs, load 3-5):
 //! quality pair 62.5 ms, trinocular 75.7 ms (+21 %; CPU time per run 62.5 against 80 ms).
 //!
 //! # Conventions
