@@ -142,9 +142,10 @@
 //! partner set's costs must sum inside `u16` before their mean (at most 51 partners with the
 //! largest census window and AD term, 264 with the defaults); memory is three `u16` volumes of
 //! `width * height * (band width)` values at the peak (cost and two partial sums: 118 MB at
-//! 640x480x64), plus one census image (`u64` per pixel) per partner. The three volumes of the last run are kept per calling thread and reused by
-//! the next run (no page faults or zeroing per frame): a thread that ran the matcher holds
-//! that memory until it exits. The fill makes every pixel valid where anything on its row or
+//! 640x480x64), plus one census image (`u64` per pixel) per partner. The three volumes of each
+//! of the last two runs (the pyramid's two levels: 44 MB at 640x480x64) are kept per calling
+//! thread and reused by the next runs of the same size (no page faults or zeroing per frame): a
+//! thread that ran the matcher holds that memory until it exits. The fill makes every pixel valid where anything on its row or
 //! column is valid, which helps a benchmark that counts holes as errors, but a filled disparity
 //! is a guess: turn it off where holes matter more than coverage (e.g. triangulation for the
 //! map). On x86-64 the census, cost, aggregation and selection kernels run with AVX2 (and
@@ -1081,16 +1082,27 @@ fn run(
 }
 
 thread_local! {
-    /// The volumes of the last matcher run on this thread, reused by the next one (no page
-    /// faults or zeroing per frame); see the module docs on memory.
+    /// The volumes of the last matcher runs on this thread (at most [`KEPT_VOLUMES`]: the
+    /// pyramid's two levels), reused by the next ones (no page faults or zeroing per frame);
+    /// see the module docs on memory.
     static VOLUMES: RefCell<Vec<Vec<u16>>> = const { RefCell::new(Vec::new()) };
 }
 
+/// Volumes kept per thread: three for each of the pyramid's two levels.
+const KEPT_VOLUMES: usize = 6;
+
 /// A volume of `len` values with unspecified contents (every user writes each value before it
-/// reads it), from [`VOLUMES`] where one is kept.
+/// reads it), from [`VOLUMES`] where one is kept: one of exactly that length (as the same level
+/// of the last frame left it: nothing to fill), else one that can hold it.
 fn take_volume(len: usize) -> Vec<u16> {
     let kept = VOLUMES
-        .with(|v| v.try_borrow_mut().ok().and_then(|mut v| v.pop()))
+        .with(|v| {
+            let mut v = v.try_borrow_mut().ok()?;
+            let i = v.iter().position(|k| k.len() == len).or_else(|| {
+                v.iter().position(|k| k.capacity() >= len)
+            })?;
+            Some(v.swap_remove(i))
+        })
         .unwrap_or_default();
     if kept.capacity() < len {
         // Growing would copy the old contents: allocate afresh instead.
@@ -1101,12 +1113,14 @@ fn take_volume(len: usize) -> Vec<u16> {
     kept
 }
 
-/// Keeps the volumes of this run for the next run on this thread.
+/// Keeps the volumes of this run for the next runs on this thread (the oldest beyond
+/// [`KEPT_VOLUMES`] go).
 fn keep_volumes(vols: [Vec<u16>; 3]) {
     VOLUMES.with(|v| {
         if let Ok(mut v) = v.try_borrow_mut() {
-            v.clear();
             v.extend(vols);
+            let excess = v.len().saturating_sub(KEPT_VOLUMES);
+            v.drain(..excess);
         }
     });
 }
