@@ -939,18 +939,20 @@ impl Bands {
             .min(num_d as usize);
         let below = (band as i32 - 1) / 2;
         let max_lo = min_d + num_d as i32 - band as i32;
-        let mut lo = Vec::with_capacity(n);
-        let mut width = Vec::with_capacity(n);
-        for &c in centre.iter().take(n) {
-            if c.is_finite() {
-                let c = (c.round() as i64).clamp(i32::MIN as i64 / 2, i32::MAX as i64 / 2) as i32;
-                lo.push(c.saturating_sub(below).clamp(min_d, max_lo));
-                width.push(band);
-            } else {
-                lo.push(min_d);
-                width.push(num_d as usize);
-            }
-        }
+        let (mut lo, mut width) = (vec![0i32; n], vec![0usize; n]);
+        let rule = CentreBands {
+            band,
+            below,
+            min_d,
+            max_lo,
+            num_d: num_d as usize,
+        };
+        // Rows in parallel; the rounding is one instruction sequence in the AVX2 build rather
+        // than a call per pixel.
+        lo.par_chunks_mut(w.max(1))
+            .zip(width.par_chunks_mut(w.max(1)))
+            .zip(centre[..n].par_chunks(w.max(1)))
+            .for_each(|((lo, width), centre)| rule.row_dispatch(centre, lo, width));
         let mut offset = Vec::with_capacity(n + 1);
         let mut acc = 0;
         offset.push(0);
@@ -1098,9 +1100,10 @@ fn take_volume(len: usize) -> Vec<u16> {
     let kept = VOLUMES
         .with(|v| {
             let mut v = v.try_borrow_mut().ok()?;
-            let i = v.iter().position(|k| k.len() == len).or_else(|| {
-                v.iter().position(|k| k.capacity() >= len)
-            })?;
+            let i = v
+                .iter()
+                .position(|k| k.len() == len)
+                .or_else(|| v.iter().position(|k| k.capacity() >= len))?;
             Some(v.swap_remove(i))
         })
         .unwrap_or_default();
@@ -1566,6 +1569,52 @@ struct Penalties {
     /// `P2'` by absolute intensity step.
     p2: [u16; 256],
     diagonals: bool,
+}
+
+/// The band of each pixel around its centre disparity ([`Bands::from_centre`]).
+struct CentreBands {
+    band: usize,
+    below: i32,
+    min_d: i32,
+    max_lo: i32,
+    num_d: usize,
+}
+
+impl CentreBands {
+    fn row_dispatch(&self, centre: &[f32], lo: &mut [i32], width: &mut [usize]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: `row_avx2` needs only AVX2, detected just above.
+                unsafe { self.row_avx2(centre, lo, width) };
+                return;
+            }
+        }
+        self.row(centre, lo, width);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn row_avx2(&self, centre: &[f32], lo: &mut [i32], width: &mut [usize]) {
+        self.row(centre, lo, width);
+    }
+
+    /// A valid centre `c` gets `band` disparities from `round(c) - below` (kept inside the
+    /// range); an invalid one the whole range.
+    #[inline(always)]
+    fn row(&self, centre: &[f32], lo: &mut [i32], width: &mut [usize]) {
+        for ((&c, l), wd) in centre.iter().zip(lo.iter_mut()).zip(width.iter_mut()) {
+            (*l, *wd) = if c.is_finite() {
+                let c = (c.round() as i64).clamp(i32::MIN as i64 / 2, i32::MAX as i64 / 2) as i32;
+                (
+                    c.saturating_sub(self.below).clamp(self.min_d, self.max_lo),
+                    self.band,
+                )
+            } else {
+                (self.min_d, self.num_d)
+            };
+        }
+    }
 }
 
 /// Sum of the path costs over all paths, `S(p, d)`.
