@@ -1785,36 +1785,45 @@ pub(crate) mod tests {
     #[test]
     fn avx2_builds_equal_the_portable_ones() {
         use std::sync::atomic::Ordering;
-        let (l, r) = pair(200, 150, |x, y| 8.0 + 0.03 * x + 0.02 * y, 9);
-        let below = pair(200, 150, |_, y| 4.0 + 0.01 * y, 10).1;
-        let partners = [
-            Partner {
-                image: &r,
-                along: Along::X,
-                ratio: 1.0,
+        // Odd sizes, negative disparities, a partner set led by the pair below.
+        let (l, r) = pair(201, 151, |x, y| 8.0 + 0.03 * x + 0.02 * y, 9);
+        let below = pair(201, 151, |_, y| 4.0 + 0.01 * y, 10).1;
+        let partner = |image, along, ratio| Partner {
+            image,
+            along,
+            ratio,
+        };
+        let sets = [
+            vec![partner(&r, Along::X, 1.0)],
+            vec![partner(&r, Along::X, 1.0), partner(&below, Along::Y, 1.5)],
+            vec![partner(&below, Along::Y, 1.0), partner(&r, Along::X, 2.0)],
+        ];
+        let params = [
+            DisparityParams {
+                num_disparities: 32,
+                ..DisparityParams::default()
             },
-            Partner {
-                image: &below,
-                along: Along::Y,
-                ratio: 1.5,
+            DisparityParams {
+                min_disparity: -6,
+                num_disparities: 40,
+                levels: Some(1),
+                window_radius: 2,
+                prefilter_radius: Some(4),
+                ..DisparityParams::default()
             },
         ];
-        let params = DisparityParams {
-            num_disparities: 32,
-            ..DisparityParams::default()
-        };
-        let run = || {
-            let pair = block_match(&l, &r, &params).unwrap().data;
-            let multi = block_match_multi(&l, &partners, &params).unwrap().data;
-            (pair, multi)
+        let run = || -> Vec<Vec<u32>> {
+            let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect();
+            sets.iter()
+                .flat_map(|set| params.iter().map(move |p| (set, p)))
+                .map(|(set, p)| bits(&block_match_multi(&l, set, p).unwrap().data))
+                .collect()
         };
         let fast = run();
         PORTABLE_ONLY.store(true, Ordering::Relaxed);
         let portable = run();
         PORTABLE_ONLY.store(false, Ordering::Relaxed);
-        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&fast.0), bits(&portable.0));
-        assert_eq!(bits(&fast.1), bits(&portable.1));
+        assert_eq!(fast, portable);
     }
 
     #[test]
