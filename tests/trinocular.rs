@@ -25,12 +25,23 @@ struct Frame {
     vertical: usize,
     /// The vertical baseline over the horizontal one.
     ratio: f32,
-    /// In units of the horizontal pair's disparity; only where both partners see the point.
+    /// In units of the horizontal pair's disparity; only where both partners see the point
+    /// (unless the frame was made with [`frame_with_strips_at`]).
     truth: DisparityMap,
 }
 
-/// The frame at dive time `t`.
+/// The frame at dive time `t`, scored where both partners see the point.
 fn frame_at(rig: &Rig, world: &World, rect: &Rectification, t: f64) -> Frame {
+    frame_with(rig, world, rect, t, false)
+}
+
+/// The frame at dive time `t`, scored over the whole image: the strips along the left and top
+/// borders, which only one pair sees, included.
+fn frame_with_strips_at(rig: &Rig, world: &World, rect: &Rectification, t: f64) -> Frame {
+    frame_with(rig, world, rect, t, true)
+}
+
+fn frame_with(rig: &Rig, world: &World, rect: &Rectification, t: f64, strips: bool) -> Frame {
     let scene = world.scene(t);
     let world_from_body = world.motion.state(t).world_from_body;
     let mut scratch = Scratch::new();
@@ -90,7 +101,7 @@ fn frame_at(rig: &Rig, world: &World, rect: &Rectification, t: f64) -> Frame {
     };
     // Score where both partners see the point: leave out the strips only one pair covers.
     for (k, d) in truth.data.iter_mut().enumerate() {
-        if k % w < 80 || k / w < 80 {
+        if !strips && (k % w < 80 || k / w < 80) {
             *d = f32::INFINITY;
         }
     }
@@ -167,6 +178,37 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
         sf.bad_2,
         sh.bad_2,
         sv.bad_2
+    );
+}
+
+/// Over the whole frame each pair has a strip it cannot see (the horizontal pair along the left
+/// border, the vertical one along the top); there the fused costs must follow the pair that sees
+/// the point. With a match outside a partner costing the truncation, the strips took the
+/// disparities that keep the match inside, and fusion lost to the pair beside.
+#[test]
+fn fast_fusion_beats_either_pair_over_the_whole_frame() {
+    let rig = Rig::load("aquasensor-v1").unwrap();
+    let params = SimParams {
+        seconds: 2.0,
+        seed: 21,
+        ..SimParams::default()
+    };
+    let mut world = World::new(&rig, &params).unwrap();
+    world.fish.clear();
+    world.snow.clear();
+    let rect = Rectification::new(&rig.calib, &[0, 1, 2], &RectifyParams::default()).unwrap();
+    let dp = DisparityParams {
+        num_disparities: 64,
+        ..DisparityParams::default()
+    };
+    let [sh, sv, sf] = scores(&frame_with_strips_at(&rig, &world, &rect, 1.0), &dp);
+    eprintln!("horizontal {sh:?}\nvertical {sv:?}\nfused {sf:?}");
+    assert!(
+        sf.bad_1 < sh.bad_1 && sf.bad_1 < sv.bad_1,
+        "bad-1: fused {} vs {} / {}",
+        sf.bad_1,
+        sh.bad_1,
+        sv.bad_1
     );
 }
 
