@@ -106,6 +106,10 @@
 //! figure yet. By instruction count (callgrind, one frame of `reefmap stereo`, PNG decoding
 //! included) the revision takes 0.95 G instead of 1.18 G; what remains is mostly the
 //! aggregation passes (41 %), the selection (16 %) and the windowed sub-pixel costs (14 %).
+//! Since then (faster speckle filter, constant-length aggregation steps for 16 and 32
+//! disparities, the volumes of both levels kept, bands in parallel): criterion 41.1 ms, and
+//! side by side on one rendered 640x480 pair 40.3 ms against SGBM's 46.7 ms (medians, 16
+//! alternating rounds); single rounds still vary by ±30 % on this machine.
 //! The full search: 240-360 ms wall measured earlier under load (CPU time about 236 ms per
 //! frame), bound by memory traffic (three 39 MB volumes, 8 paths over them).
 //!
