@@ -39,6 +39,7 @@ impl Args {
             blackout: Vec::new(),
             jolt: Vec::new(),
             markers: None,
+            imu_bias_scale: 1.0,
             quiet: true,
             json: false,
         }

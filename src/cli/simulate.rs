@@ -47,6 +47,10 @@ pub struct Args {
     /// centres (`markers`) and 3D distance (`marker_distance_m`). E.g. 0.635.
     #[arg(long, value_name = "D")]
     pub markers: Option<f64>,
+    /// Scale the IMU's initial gyro and accelerometer biases (default 1; per axis N(0, 0.004
+    /// rad/s) and N(0, 0.03 m/s²) at 1). E.g. 4 for a poorly calibrated accelerometer.
+    #[arg(long, value_name = "K", default_value_t = 1.0)]
+    pub imu_bias_scale: f64,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -77,6 +81,7 @@ impl Args {
             blackouts: self.blackout.clone(),
             jolts: self.jolt.clone(),
             markers: self.markers,
+            imu_bias_scale: self.imu_bias_scale,
             ..SimParams::default()
         };
         let show = !self.quiet && !self.json && std::io::stderr().is_terminal();

@@ -45,13 +45,16 @@ fn normal3(rng: &mut impl Rng) -> Vector3<f64> {
 }
 
 /// Sample the inertial sensor from `t_start_s` to `t_end_s` (dive time); sample `k` is stamped
-/// `t0_ns + round(t_start_s * 1e9) + k * period_ns`.
+/// `t0_ns + round(t_start_s * 1e9) + k * period_ns`. The initial biases are drawn per axis
+/// from N(0, 0.004 rad/s) (gyro) and N(0, 0.03 m/s²) (accelerometer; about 0.2° of apparent
+/// tilt), times `bias_scale`.
 pub fn simulate_inertial(
     motion: &DiverMotion,
     imu: &ImuCalibration,
     t0_ns: i64,
     t_start_s: f64,
     t_end_s: f64,
+    bias_scale: f64,
     rng: &mut impl Rng,
 ) -> InertialRecord {
     let period_ns = (1e9 / imu.rate_hz).round() as i64;
@@ -63,8 +66,8 @@ pub fn simulate_inertial(
     match imu.kind {
         ImuKind::GyroAccel => {
             let noise = imu.noise;
-            let mut b_g = normal3(rng) * 0.004;
-            let mut b_a = normal3(rng) * 0.03;
+            let mut b_g = normal3(rng) * (0.004 * bias_scale);
+            let mut b_a = normal3(rng) * (0.03 * bias_scale);
             let gyro_sigma = noise.gyro_noise_density_rad_s_sqrt_hz / dt.sqrt();
             let accel_sigma = noise.accel_noise_density_m_s2_sqrt_hz / dt.sqrt();
             let gyro_walk = noise.gyro_random_walk_rad_s2_sqrt_hz * dt.sqrt();

@@ -145,6 +145,9 @@ pub struct SimParams {
     pub jolts: Vec<f64>,
     /// Horizontal distance between two painted survey markers (m); `None`: no markers.
     pub markers: Option<f64>,
+    /// Scale of the IMU's initial gyro and accelerometer biases (1: the simulator's default,
+    /// see [`imu::simulate_inertial`]; 0: none). The same seed draws the same biases, scaled.
+    pub imu_bias_scale: f64,
 }
 
 impl SimParams {
@@ -185,6 +188,9 @@ impl SimParams {
                 );
             }
         }
+        if !(self.imu_bias_scale.is_finite() && self.imu_bias_scale >= 0.0) {
+            return bad("IMU bias scale", self.imu_bias_scale, "a scale >= 0");
+        }
         for &t in &self.jolts {
             if !(t.is_finite() && (0.0..=self.seconds).contains(&t)) {
                 return bad(
@@ -212,6 +218,7 @@ impl Default for SimParams {
             blackouts: Vec::new(),
             jolts: Vec::new(),
             markers: None,
+            imu_bias_scale: 1.0,
         }
     }
 }
@@ -283,6 +290,13 @@ pub struct DiveSummary {
     /// True 3D distance between the two markers (m; left out without markers).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub marker_distance_m: Option<f64>,
+    /// Scale of the IMU's initial biases (left out at the default, 1).
+    #[serde(skip_serializing_if = "is_one")]
+    pub imu_bias_scale: f64,
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 /// What a simulation wrote, and how long it took.
@@ -718,6 +732,7 @@ fn write_dive(
             T0_NS,
             -0.5,
             t_last + 0.5,
+            params.imu_bias_scale,
             &mut rng_for(params.seed, &[PURPOSE_IMU]),
         );
         let csv = folder.join("data.csv");
@@ -851,6 +866,7 @@ fn write_dive(
             [a, b] => Some((a - b).norm()),
             _ => None,
         },
+        imu_bias_scale: params.imu_bias_scale,
     };
     let json = dir.join("sim.json");
     let text = serde_json::to_string_pretty(&dive).unwrap_or_default();
