@@ -66,7 +66,8 @@ use crate::track::features::{FeatureParams, good_features};
 use crate::track::klt::{KltParams, PointTemplates, Pyramid, templates, track_with};
 
 /// Gravity in the world frame (z up; the world is gravity-aligned whenever an accelerometer
-/// aids the odometry: it starts at the ground truth's pose or the accelerometer's level).
+/// aids the odometry: it starts at the accelerometer's level and is levelled again by the first
+/// gravity measurement of the vision poses, see `StereoOdometry::correct_tilt`).
 fn gravity_in_world() -> Vector3<f64> {
     Vector3::new(0.0, 0.0, -crate::imu::GRAVITY_M_S2)
 }
@@ -116,6 +117,13 @@ pub struct VoParams {
     /// gravity look tilted by `b_a / g` (about 0.2-0.4 deg for MEMS IMUs), so the filter bounds
     /// the drift beyond that rather than chasing the bias.
     pub tilt_deadband_rad: f64,
+    /// With an accelerometer, turn the whole run so far (rigidly, about the world origin) onto
+    /// the first gravity measurement of the vision poses and the accelerometer (see
+    /// `StereoOdometry::correct_tilt`).
+    pub level_at_first_gravity: bool,
+    /// That first measurement spans this long (s): 1 mm of position noise tilts it by about
+    /// 0.2 deg over 0.5 s (it falls with the square of the span).
+    pub level_span_s: f64,
     pub seed: u64,
 }
 
@@ -145,6 +153,8 @@ impl Default for VoParams {
             gravity_frames: 30,
             tilt_gain: 0.05,
             tilt_deadband_rad: 0.5_f64.to_radians(),
+            level_at_first_gravity: true,
+            level_span_s: 0.5,
             seed: 1,
         }
     }
@@ -320,6 +330,10 @@ pub struct StereoOdometry {
     /// Gravity as the vision poses and the accelerometer see it (low-passed; it absorbs the
     /// remaining tilt and the accelerometer bias, so dead reckoning uses it rather than -z).
     gravity_seen: Option<Vector3<f64>>,
+    /// Whether the first gravity measurement has come (and, with `level_at_first_gravity`,
+    /// levelled the world), and the rotation it turned the world by.
+    levelled: bool,
+    levelling: Option<UnitQuaternion<f64>>,
     /// The last tracked frame: time, pose and IMU velocity (dead reckoning starts there).
     anchor: Option<(i64, Isometry3<f64>, Vector3<f64>)>,
     last_bias_commit_ns: Option<i64>,
@@ -339,7 +353,7 @@ pub struct StereoOdometry {
 
 impl StereoOdometry {
     /// Set up for the cameras `cameras` of `calib` (reference first), starting at
-    /// `world_from_body` (identity, the gravity-aligned start, or the ground truth's first pose).
+    /// `world_from_body` (identity, or the gravity-aligned start of [`InertialAid::level_start`]).
     ///
     /// # Errors
     /// A calibration that cannot be rectified, or fewer than two cameras.
@@ -410,6 +424,8 @@ impl StereoOdometry {
             velocity_in_world_m_s: Vector3::zeros(),
             anchor: None,
             gravity_seen: None,
+            levelled: false,
+            levelling: None,
             last_bias_commit_ns: None,
             offset,
             keyframe: None,
@@ -433,6 +449,50 @@ impl StereoOdometry {
     pub fn with_inertial(mut self, aid: InertialAid) -> Self {
         self.inertial = Some(aid);
         self
+    }
+
+    /// Whether the world frame is final: the first gravity measurement has levelled it (see
+    /// `VoParams::level_at_first_gravity`), or nothing will (no accelerometer, levelling off,
+    /// or [`Self::give_up_levelling`]). Until then the poses and [`Self::frame_points`] may
+    /// still turn by [`Self::levelling`].
+    pub fn world_settled(&self) -> bool {
+        self.levelled
+            || !self.params.level_at_first_gravity
+            || !self.inertial.as_ref().is_some_and(|a| a.has_gyro())
+    }
+
+    /// The rotation (about the world origin) that levelling turned the run by, once it has:
+    /// what the points taken before it need to join the map.
+    pub fn levelling(&self) -> Option<UnitQuaternion<f64>> {
+        self.levelling
+    }
+
+    /// Keep the world frame as it is (no levelling from now on): for a caller that cannot wait
+    /// longer for the first gravity measurement.
+    pub fn give_up_levelling(&mut self) {
+        self.levelled = true;
+    }
+
+    /// Turn the whole run so far by `c` about the world origin: a rigid change of the world
+    /// frame (every pose, the keyframe, the recent poses, the velocity and gravity turn).
+    fn turn_world(&mut self, c: &UnitQuaternion<f64>) {
+        let turn = Isometry3::from_parts(Translation3::identity(), *c);
+        self.world_from_rect = turn * self.world_from_rect;
+        if let Some(kf) = self.keyframe.as_mut() {
+            kf.world_from_rect = turn * kf.world_from_rect;
+        }
+        for (_, pose) in self.recent.iter_mut() {
+            *pose = turn * *pose;
+        }
+        if let Some((_, pose, v)) = self.anchor.as_mut() {
+            *pose = turn * *pose;
+            *v = c * *v;
+        }
+        for p in &mut self.body_poses {
+            p.world_from_frame = turn * p.world_from_frame;
+        }
+        self.velocity_in_world_m_s = c * self.velocity_in_world_m_s;
+        self.gravity_seen = self.gravity_seen.map(|g| c * g);
     }
 
     /// `body_from_rect` of the reference camera.
@@ -538,11 +598,16 @@ impl StereoOdometry {
     /// equations `p_i = p_j + v_j T_i + g T_i²/2 + R_j dp_ji` (i = m, k) gives
     /// `g = 2 (A_k / T_k - A_m / T_m) / (T_k - T_m)` with `A_i = p_i - p_j - R_j dp_ji`. A tilt
     /// of the vision orientation turns this estimate away from the world's -z (and the
-    /// accelerometer bias, unknown, adds its `b_a / g` radians).
-    fn measured_gravity(&self) -> Option<Vector3<f64>> {
+    /// accelerometer bias, unknown, adds its `b_a / g` radians). At least `min_frames` frames
+    /// (5 or more) over at least `min_span_s`.
+    fn measured_gravity(&self, min_frames: usize, min_span_s: f64) -> Option<Vector3<f64>> {
         let aid = self.inertial.as_ref().filter(|a| a.has_gyro())?;
         let n = self.recent.len();
-        if n < self.params.gravity_frames.max(4) + 1 {
+        if n < min_frames.max(5) {
+            return None;
+        }
+        let span_s = (self.recent[n - 1].0 - self.recent[0].0) as f64 * 1e-9;
+        if span_s < min_span_s {
             return None;
         }
         let (tj, wj) = self.recent[0];
@@ -565,17 +630,47 @@ impl StereoOdometry {
 
     /// Turn the trajectory (about the current camera) by `tilt_gain` of the rotation that
     /// takes the measured gravity onto the world's -z: a complementary filter that bounds the
-    /// roll and pitch drift of the vision rotations with the accelerometer. The keyframe, the
-    /// recent poses and the dead-reckoning anchor turn with it, so the motion stays continuous.
+    /// roll and pitch drift of the vision rotations with the accelerometer. The keyframe and the
+    /// recent poses turn with it, so the motion stays continuous.
+    ///
+    /// The first measurement levels the world instead (`level_at_first_gravity`; over the
+    /// first `level_span_s` of tracked frames, so that a blackout soon after the start is
+    /// crossed in a level world): the whole run so far turns, rigidly about the origin, so that
+    /// it reads -z. The start's level came from the accelerometer alone and carries the rig's
+    /// acceleration over its window (a diver swaying at 0.2 m/s² tilts it by a degree; 1-2.2
+    /// deg on the simulator's dives), which the filter, pulling towards -z ever after, would
+    /// take out frame by frame: a non-rigid error no alignment removes. This measurement has
+    /// the vision poses take the acceleration out. What remains is the
+    /// accelerometer bias's apparent tilt `|b_a| / g` at the orientation of the first
+    /// measurement (0.2-0.4 deg for MEMS IMUs; the bias separates from gravity only as the rig
+    /// turns far, which a survey's few degrees of roll and pitch do not): the world is level to
+    /// within it, and the deadband keeps the filter from chasing the change of that tilt as
+    /// the rig turns.
     fn correct_tilt(&mut self) {
-        if self.params.tilt_gain <= 0.0 {
-            return;
-        }
-        let Some(g) = self.measured_gravity() else {
+        let levelling = !self.levelled && self.params.level_at_first_gravity;
+        let measured = if levelling {
+            self.measured_gravity(0, self.params.level_span_s)
+        } else {
+            self.measured_gravity(self.params.gravity_frames + 1, 0.0)
+        };
+        let Some(mut g) = measured else {
             return;
         };
         let norm = crate::imu::GRAVITY_M_S2;
         if (g.norm() - norm).abs() > 0.05 * norm {
+            return;
+        }
+        if !self.levelled {
+            self.levelled = true;
+            if self.params.level_at_first_gravity
+                && let Some(c) = UnitQuaternion::rotation_between(&g, &gravity_in_world())
+            {
+                self.turn_world(&c);
+                self.levelling = Some(c);
+                g = c * g;
+            }
+        }
+        if self.params.tilt_gain <= 0.0 {
             return;
         }
         self.gravity_seen = Some(match self.gravity_seen {

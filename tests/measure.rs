@@ -4,11 +4,25 @@
 mod common;
 use common::{reefmap, simulate};
 
+use nalgebra::Vector3;
+use reefmap::io::tum::read_tum;
+use reefmap::pipeline::ate_se3;
 use serde_json::Value;
 
-fn pick(centre: &Value, dx: f64) -> String {
-    let c: Vec<f64> = (0..3).map(|i| centre[i].as_f64().unwrap()).collect();
-    format!("{},{},{}", c[0] + dx, c[1], c[2])
+/// A pick `dx` along the truth's x from a marker's centre (truth frame), in the map's frame:
+/// the run's world is its own (level, heading and origin at the start), related to the truth's
+/// by the trajectory's SE(3) alignment `to_truth`.
+fn pick(centre: &Value, dx: f64, to_truth: &reefmap::eval::align::Similarity) -> String {
+    let c = Vector3::from_fn(|i, _| centre[i].as_f64().unwrap()) + Vector3::new(dx, 0.0, 0.0);
+    let p = to_truth.rotation.transpose() * (c - to_truth.translation_m);
+    format!("{},{},{}", p.x, p.y, p.z)
+}
+
+/// A measured end (map frame) in the truth's frame.
+fn end_in_truth(e: &Value, to_truth: &reefmap::eval::align::Similarity) -> Vector3<f64> {
+    to_truth.apply(&Vector3::from_fn(|i, _| {
+        e[["x", "y", "z"][i]].as_f64().unwrap()
+    }))
 }
 
 fn assert_bad_input(args: &[&str], names: &str) {
@@ -59,7 +73,16 @@ fn issue6_markers_a_known_distance_apart_are_measured_to_a_centimetre() {
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let cloud = out.join("cloud.ply");
-    let (a, b) = (pick(&markers[0], 0.02), pick(&markers[1], 0.02));
+    let to_truth = ate_se3(
+        &read_tum(&dive.join("groundtruth.tum")).unwrap(),
+        &read_tum(&out.join("trajectory.tum")).unwrap(),
+    )
+    .expect("aligned")
+    .truth_from_estimate;
+    let (a, b) = (
+        pick(&markers[0], 0.02, &to_truth),
+        pick(&markers[1], 0.02, &to_truth),
+    );
     let measure = |snap: &str| -> Value {
         let o = reefmap(&[
             "measure",
@@ -80,29 +103,44 @@ fn issue6_markers_a_known_distance_apart_are_measured_to_a_centimetre() {
     let error_mm = (measured - truth) * 1e3;
     eprintln!("true {truth:.4} m, measured {measured:.4} m, error {error_mm:.1} mm: {v}");
     assert_eq!(v["snap"], "marker");
-    // Measured on this dive: 3.3 mm short (centres 4.3 and 2.2 mm off); a centimetre bounds it.
+    // Measured on this dive: 2.9 mm short; a centimetre bounds it. (3.3 mm when the run
+    // started at the truth's first pose.)
     assert!(error_mm.abs() < 10.0, "error {error_mm} mm");
     for (end, truth) in [("a", m[0]), ("b", m[1])] {
         let e = &v[end];
-        let off = (0..3)
-            .map(|i| e[["x", "y", "z"][i]].as_f64().unwrap() - truth[i])
-            .map(|d| d * d)
-            .sum::<f64>()
-            .sqrt();
-        assert!(off < 0.01, "{end}: centre {} mm from the truth", off * 1e3);
+        // Through the trajectory's alignment, which the markers, 1.2-1.7 m from the camera
+        // path it is fitted to, feel as 1 cm per half degree: 13.6 and 9.6 mm measured. (Before,
+        // the run shared the truth's frame and the centres were 4.3 and 2.2 mm off.)
+        let off = (end_in_truth(e, &to_truth) - Vector3::from(truth)).norm();
+        eprintln!("marker {end}: centre {:.1} mm from the truth", off * 1e3);
+        assert!(off < 0.02, "{end}: centre {} mm from the truth", off * 1e3);
         assert!(e["points"].as_u64().unwrap() >= 10, "{e}");
         let moved = e["offset_m"].as_f64().unwrap();
         assert!((0.01..0.03).contains(&moved), "{end} moved {moved} m");
     }
-    // Nearest-point snapping keeps the picks' 2 cm error.
+    // Nearest-point snapping keeps the picks' 2 cm error: each end is the cloud's point next
+    // to the pick, about 2 cm from the centre the marker snap found (both in the map's frame).
+    // The picks, placed through the alignment, lie up to a centimetre off the surface. Both picks are off the same way, so the distance
+    // itself comes out close.
     let n = measure("nearest");
     assert_eq!(n["snap"], "nearest");
-    assert_eq!(n["a"]["points"], 1);
-    eprintln!(
-        "nearest: {:.4} m, error {:.1} mm",
-        n["distance_m"].as_f64().unwrap(),
-        (n["distance_m"].as_f64().unwrap() - truth) * 1e3
-    );
+    let nearest_error_mm = (n["distance_m"].as_f64().unwrap() - truth) * 1e3;
+    let xyz = |e: &Value| Vector3::from_fn(|i, _| e[["x", "y", "z"][i]].as_f64().unwrap());
+    for end in ["a", "b"] {
+        let e = &n[end];
+        assert_eq!(e["points"], 1, "{e}");
+        let off = (xyz(e) - xyz(&v[end])).norm();
+        let moved = e["offset_m"].as_f64().unwrap();
+        eprintln!(
+            "nearest {end}: {:.1} mm from the marker's centre, moved {:.1} mm",
+            off * 1e3,
+            moved * 1e3
+        );
+        assert!((0.015..0.025).contains(&off), "{end}: {} mm off", off * 1e3);
+        assert!(moved < 0.015, "{end} moved {} mm", moved * 1e3);
+    }
+    eprintln!("nearest: error {nearest_error_mm:.1} mm");
+    assert!(nearest_error_mm.abs() < 10.0, "error {nearest_error_mm} mm");
 
     // Bad input: a pick that does not parse, a pick far from the cloud or off any marker, a
     // missing or broken file.
@@ -110,7 +148,7 @@ fn issue6_markers_a_known_distance_apart_are_measured_to_a_centimetre() {
     assert_bad_input(&["measure", c, "--a", "1,2", "--b", &b], "X,Y,Z");
     assert_bad_input(&["measure", c, "--a", "1,x,2", "--b", &b], "\"x\"");
     assert_bad_input(&["measure", c, "--a", "50,50,50", "--b", &b], "--a");
-    let ground = pick(&markers[1], 0.25);
+    let ground = pick(&markers[1], 0.25, &to_truth);
     assert_bad_input(&["measure", c, "--a", &a, "--b", &ground], "--b");
     assert_bad_input(
         &["measure", c, "--a", &a, "--b", &b, "--radius", "0"],

@@ -29,6 +29,13 @@ const MAP_STEP_PX: usize = 4;
 const CARVE_DELAY_FRAMES: usize = 45;
 /// Every this many map points of a frame casts a free-space ray.
 const CARVE_EVERY: usize = 8;
+/// The start's level is the accelerometer's mean over this long a window (ns)...
+const START_WINDOW_NS: i64 = 500_000_000;
+/// ... the first still enough one that begins within this long of the first frame (ns).
+const START_SEARCH_NS: i64 = 2_000_000_000;
+/// The frames' points wait for the world's levelling (see `VoParams::level_at_first_gravity`)
+/// at most this many tracked frames; after them the world stays as it is.
+const MAX_WAIT_FOR_LEVEL_FRAMES: usize = 150;
 /// Points with a larger depth standard deviation stay out of the map (m).
 const MAP_MAX_SIGMA_Z_M: f64 = 0.025;
 
@@ -77,6 +84,11 @@ struct Summary {
     inertial: &'static str,
     #[serde(skip_serializing_if = "Option::is_none")]
     gyro_bias_rad_s: Option<[f64; 3]>,
+    /// How far the first gravity measurement of the vision poses and the accelerometer turned
+    /// the accelerometer's start level (deg): the acceleration the rig had in the start window
+    /// (see `StereoOdometry::correct_tilt`). With an accelerometer.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    levelling_deg: Option<f64>,
     /// The estimated disparity offset at the end (px; see `stereo::offset`).
     disparity_offset_px: f64,
     /// Fused points in `cloud.ply`, leaves of `map.octree`, triangles of `mesh.ply`.
@@ -169,22 +181,16 @@ impl Args {
         } else {
             inertial_aid(&rec, &calib)
         };
-        // Start at the ground truth's pose when there is one, so the outputs share its frame;
-        // else gravity-aligned (z up) when an accelerometer or orientation sensor tells where up
-        // is; else at the identity.
-        let start = truth
+        // The start is the accelerometer's level (or the orientation sensor's attitude), never
+        // the ground truth's pose: the truth only scores the run (see `summary.json`), so a
+        // recording gives the same trajectory and map with or without it. Without an inertial
+        // sensor the start is the identity.
+        let level = aid
             .as_ref()
-            .and_then(|t| {
-                t.iter()
-                    .min_by_key(|p| (p.t_ns - frames[0].t_ns).abs())
-                    .map(|p| p.world_from_frame)
-            })
-            .or_else(|| {
-                aid.as_ref()
-                    .and_then(|a| a.gravity_aligned_start(frames[0].t_ns, 200_000_000))
-                    .map(|q| Isometry3::from_parts(nalgebra::Translation3::identity(), q))
-            })
-            .unwrap_or_else(Isometry3::identity);
+            .and_then(|a| a.level_start(frames[0].t_ns, START_WINDOW_NS, START_SEARCH_NS));
+        let start = level.map_or_else(Isometry3::identity, |q| {
+            Isometry3::from_parts(nalgebra::Translation3::identity(), q)
+        });
         if self.max_disp == Some(0) {
             return Err(bad_argument("--max-disp must be at least 1"));
         }
@@ -291,15 +297,46 @@ impl Args {
                     }
                     (octree, rays.into_iter().collect::<Rays>(), ms)
                 });
-                for loaded in frame_rx {
+                // Until the first gravity measurement has levelled the world (half a second of
+                // tracked frames in), the frames' points wait here, then join the map turned as
+                // the poses were.
+                let mut waiting: Vec<(Vec<MapPoint>, nalgebra::Vector3<f64>)> = Vec::new();
+                'frames: for loaded in frame_rx {
+                    let was_settled = vo.world_settled();
                     let status = vo.push_prepared(loaded?);
+                    if !vo.world_settled() && waiting.len() >= MAX_WAIT_FOR_LEVEL_FRAMES {
+                        vo.give_up_levelling();
+                    }
+                    if vo.world_settled() && !was_settled {
+                        // This frame levelled the world (or gave up): the points before it
+                        // turn as the poses did.
+                        let turn = vo.levelling();
+                        for (points, eye) in waiting.drain(..) {
+                            let sent = match turn {
+                                Some(c) => (turned_points(points, &c), c * eye),
+                                None => (points, eye),
+                            };
+                            if map_tx.send(sent).is_err() {
+                                break 'frames;
+                            }
+                        }
+                    }
                     if !status.lost {
                         let points = vo.frame_points(MAP_STEP_PX, MAP_MAX_SIGMA_Z_M);
-                        if map_tx.send((points, vo.eye_in_world())).is_err() {
+                        let eye = vo.eye_in_world();
+                        if !vo.world_settled() {
+                            waiting.push((points, eye));
+                        } else if map_tx.send((points, eye)).is_err() {
                             break;
                         }
                     }
                     bar.inc(1);
+                }
+                // Never levelled (no gravity measurement in a short recording): as they are.
+                for sent in waiting {
+                    if map_tx.send(sent).is_err() {
+                        break;
+                    }
                 }
                 drop(map_tx);
                 loader
@@ -410,6 +447,7 @@ impl Args {
             tracking_lost_frames: vo.statuses.iter().filter(|s| s.lost).count(),
             inertial,
             gyro_bias_rad_s: vo.gyro_bias_rad_s().map(|b| [b.x, b.y, b.z]),
+            levelling_deg: vo.levelling().map(|c| c.angle().to_degrees()),
             disparity_offset_px: vo.disparity_offset_px(),
             points: cloud.len(),
             octree_nodes: octree.len(),
@@ -448,6 +486,16 @@ impl Args {
 
 /// The inertial aid from the recording's `imu0` (gyro + accelerometer) or else `orient0`, with
 /// the calibration's IMU entry (or the stream's own `sensor.yaml`); `None` without either.
+/// Map points turned by `c` about the world origin (positions, covariances).
+fn turned_points(mut points: Vec<MapPoint>, c: &nalgebra::UnitQuaternion<f64>) -> Vec<MapPoint> {
+    let r = c.to_rotation_matrix().into_inner();
+    for p in &mut points {
+        p.p_in_world = c * p.p_in_world;
+        p.cov_in_world = r * p.cov_in_world * r.transpose();
+    }
+    points
+}
+
 fn inertial_aid(rec: &EurocRecording, calib: &Calibration) -> Option<InertialAid> {
     if let Some(imu) = rec.imu.as_ref().filter(|s| s.samples.len() > 1) {
         let c = calib

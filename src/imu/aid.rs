@@ -180,28 +180,81 @@ impl InertialAid {
         self.has_gyro().then(|| self.bias.bias_rad_s())
     }
 
-    /// A gravity-aligned `world_from_body` rotation at camera time `t_ns` (world z up): from the
-    /// mean specific force over `window_ns` (roll and pitch; heading zero) for a gyro+accel, or
-    /// from the absolute orientation of an orientation sensor. `None` without samples there or
-    /// when the body accelerates too much for the mean to be gravity (|mean| off 9.81 by 3 %).
-    pub fn gravity_aligned_start(&self, t_ns: i64, window_ns: i64) -> Option<UnitQuaternion<f64>> {
+    /// The gravity-aligned start at camera time `t_ns` (world z up, heading zero).
+    ///
+    /// For a gyro + accelerometer: the mean specific force over the first window of
+    /// `window_ns` (from `t_ns`, sliding by a tenth of the window up to `search_ns` later) in
+    /// which the rig is still enough, every sample turned into the IMU frame at `t_ns` by the
+    /// integrated gyro (so the rig may turn inside the window). Still enough: the samples'
+    /// RMS spread about their mean is at most [`STILL_RMS_M_S2`] and the mean's norm within
+    /// 3 % of g; among the windows none of which is, the stillest one that passes the norm.
+    /// Neither the rig's remaining acceleration nor the accelerometer bias (it tilts the start
+    /// by about `|b_a| / g`) is known here: the odometry levels the world again at its first
+    /// gravity measurement, which takes the acceleration out with the vision poses.
+    ///
+    /// For an orientation sensor: its absolute orientation at `t_ns`.
+    ///
+    /// `None` without samples there or when the rig accelerates in every window.
+    pub fn level_start(
+        &self,
+        t_ns: i64,
+        window_ns: i64,
+        search_ns: i64,
+    ) -> Option<UnitQuaternion<f64>> {
         let tau = t_ns + self.calib.time_offset_ns;
         match &self.data {
             InertialData::Gyro(samples) => {
-                let within: Vec<&ImuSample> = samples
+                let first = samples.partition_point(|s| s.t_ns < tau);
+                let span: Vec<&ImuSample> = samples[first..]
                     .iter()
-                    .filter(|s| s.t_ns >= tau && s.t_ns <= tau + window_ns)
+                    .take_while(|s| s.t_ns <= tau + search_ns + window_ns)
                     .collect();
-                if within.is_empty() {
-                    return None;
+                // Each sample's specific force in the IMU frame at tau: h_k = R(tau <- t_k) f_k,
+                // the rotation integrated from the raw gyro (sample and hold).
+                let mut rot = UnitQuaternion::identity();
+                let mut h = Vec::with_capacity(span.len());
+                for (k, s) in span.iter().enumerate() {
+                    if k > 0 {
+                        let dt = (s.t_ns - span[k - 1].t_ns) as f64 * 1e-9;
+                        if dt > self.max_gap_ns as f64 * 1e-9 {
+                            break;
+                        }
+                        rot *= UnitQuaternion::from_scaled_axis(span[k - 1].gyro_rad_s * dt);
+                    }
+                    h.push((s.t_ns, rot * s.accel_m_s2));
                 }
-                let mean = within
-                    .iter()
-                    .fold(Vector3::zeros(), |acc, s| acc + s.accel_m_s2)
-                    / within.len() as f64;
-                if (mean.norm() - super::GRAVITY_M_S2).abs() > 0.03 * super::GRAVITY_M_S2 {
-                    return None;
+                let g = super::GRAVITY_M_S2;
+                let step_ns = (window_ns / 10).max(1);
+                let mut best: Option<(f64, Vector3<f64>)> = None;
+                let mut w0 = tau;
+                while w0 <= tau + search_ns {
+                    let within: Vec<Vector3<f64>> = h
+                        .iter()
+                        .filter(|(t, _)| *t >= w0 && *t <= w0 + window_ns)
+                        .map(|(_, v)| *v)
+                        .collect();
+                    if within.len() < 2 {
+                        break;
+                    }
+                    let n = within.len() as f64;
+                    let mean = within.iter().sum::<Vector3<f64>>() / n;
+                    let rms = (within
+                        .iter()
+                        .map(|v| (v - mean).norm_squared())
+                        .sum::<f64>()
+                        / n)
+                        .sqrt();
+                    let level = (mean.norm() - g).abs() <= 0.03 * g;
+                    if level && rms <= STILL_RMS_M_S2 {
+                        best = Some((rms, mean));
+                        break;
+                    }
+                    if level && best.is_none_or(|(r, _)| rms < r) {
+                        best = Some((rms, mean));
+                    }
+                    w0 += step_ns;
                 }
+                let (_, mean) = best?;
                 // The specific force points up: rotate the body's "up" onto world z.
                 let up_in_body = self.body_from_imu() * mean.normalize();
                 UnitQuaternion::rotation_between(&up_in_body, &Vector3::z())
@@ -213,6 +266,11 @@ impl InertialAid {
         }
     }
 }
+
+/// A start window is still enough when its samples spread about their mean by at most this
+/// (RMS, m/s²): the sensor noise of a MEMS accelerometer at 200 Hz is about 0.03 m/s², a
+/// diver's sway several tenths.
+pub const STILL_RMS_M_S2: f64 = 0.1;
 
 #[cfg(test)]
 mod tests {
@@ -254,9 +312,91 @@ mod tests {
         assert!(r.body0_from_body1.angle_to(&expected) < 1e-12);
         // The bias prior dominates the uncertainty: about (0.5 s x 0.05 rad/s)² per axis.
         assert!((r.cov_rad2.trace() / 3.0 - 0.025f64.powi(2)).abs() < 1e-5);
-        // At rest with the body's z up, the start is level.
-        let start = aid.gravity_aligned_start(0, 100_000_000).expect("level");
-        assert!(start.angle() < 1e-9);
+    }
+
+    /// IMU samples of a rig at `world_from_imu(t)` (rate from central differences) with the
+    /// world acceleration `accel_in_world(t)`, at 200 Hz for 3 s.
+    fn samples_of(
+        world_from_imu: impl Fn(f64) -> UnitQuaternion<f64>,
+        accel_in_world: impl Fn(f64) -> Vector3<f64>,
+        bias: Vector3<f64>,
+    ) -> Vec<ImuSample> {
+        (0..=600)
+            .map(|k| {
+                let t = k as f64 * 0.005;
+                let h = 1e-6;
+                let d = world_from_imu(t).inverse() * world_from_imu(t + h);
+                let r = world_from_imu(t);
+                ImuSample {
+                    t_ns: k * 5_000_000,
+                    gyro_rad_s: d.scaled_axis() / h,
+                    accel_m_s2: r.inverse() * (accel_in_world(t) + Vector3::new(0.0, 0.0, 9.81))
+                        + bias,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn level_start_follows_a_turning_rig_and_waits_for_it_to_be_still() {
+        let body_from_imu = UnitQuaternion::from_euler_angles(0.3, -1.2, 2.0);
+        let world_from_body =
+            |t: f64| UnitQuaternion::from_euler_angles(0.1 + 0.4 * t, -0.2 + 0.3 * t, 0.5 * t);
+        let world_from_imu = |t: f64| world_from_body(t) * body_from_imu;
+        let tilt_error = |start: &UnitQuaternion<f64>| {
+            // Heading is free: compare the body's up vector.
+            let up = |q: &UnitQuaternion<f64>| q.inverse() * Vector3::z();
+            up(start).angle(&up(&world_from_body(0.0)))
+        };
+        // Turning at 0.7 rad/s inside the 0.5 s window: the gyro keeps the mean in the frame
+        // of the start (without it the start would tilt by about 10 degrees).
+        let aid = InertialAid::new(
+            InertialData::Gyro(samples_of(
+                world_from_imu,
+                |_| Vector3::zeros(),
+                Vector3::zeros(),
+            )),
+            calib(ImuKind::GyroAccel, body_from_imu),
+            BiasParams::default(),
+        );
+        let start = aid
+            .level_start(0, 500_000_000, 1_000_000_000)
+            .expect("level");
+        assert!(tilt_error(&start) < 1e-3, "{}", tilt_error(&start));
+        // A push for the first 0.7 s (a half sine of 0.8 m/s² peak): the first still window
+        // starts after it, and the rotation back to the start comes from the gyro.
+        let sway = |t: f64| {
+            if t < 0.7 {
+                Vector3::new(0.8 * (std::f64::consts::PI * t / 0.7).sin(), 0.0, 0.0)
+            } else {
+                Vector3::zeros()
+            }
+        };
+        let aid = InertialAid::new(
+            InertialData::Gyro(samples_of(world_from_imu, sway, Vector3::zeros())),
+            calib(ImuKind::GyroAccel, body_from_imu),
+            BiasParams::default(),
+        );
+        let swayed = aid
+            .level_start(0, 500_000_000, 1_000_000_000)
+            .expect("level");
+        // The first window under the spread threshold still holds the push's tail (0.2 degrees).
+        assert!(tilt_error(&swayed) < 5e-3, "{}", tilt_error(&swayed));
+        // Without the search it averages the push: 0.58 m/s² over the first 0.5 s, 3.4 degrees.
+        let early = aid.level_start(0, 500_000_000, 0).expect("level");
+        assert!(tilt_error(&early) > 0.04, "{}", tilt_error(&early));
+        // A bias tilts the start by about |b| / g (0.9 degrees here): the odometry's levelling
+        // cannot take it out either (see `StereoOdometry::correct_tilt`).
+        let bias = Vector3::new(0.12, -0.09, 0.05);
+        let aid = InertialAid::new(
+            InertialData::Gyro(samples_of(world_from_imu, |_| Vector3::zeros(), bias)),
+            calib(ImuKind::GyroAccel, body_from_imu),
+            BiasParams::default(),
+        );
+        let biased = aid
+            .level_start(0, 500_000_000, 1_000_000_000)
+            .expect("level");
+        assert!(tilt_error(&biased) > 0.005 && tilt_error(&biased) < 0.02);
     }
 
     #[test]
