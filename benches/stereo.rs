@@ -57,6 +57,16 @@ fn rectify(c: &mut Criterion) {
     group.bench_function("remap/640x480", |b| {
         b.iter(|| rect.remap(1, &pair.left).expect("remap"))
     });
+    // The timings `stereo::rectify`'s tests printed before: the colour remap and the f64
+    // reference the remaps are tested against.
+    let rgb = image::DynamicImage::ImageLuma8(pair.left.clone()).to_rgb8();
+    group.bench_function("remap_rgb/640x480", |b| {
+        b.iter(|| rect.remap_rgb(1, &rgb).expect("remap"))
+    });
+    group.sample_size(10);
+    group.bench_function("remap_reference/640x480", |b| {
+        b.iter(|| rect.remap_reference(1, &pair.left).expect("remap"))
+    });
     group.finish();
 }
 

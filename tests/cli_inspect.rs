@@ -12,9 +12,13 @@ use serde_json::Value;
 
 // ---------------------------------------------------------------- helpers
 
-/// Run `reefmap inspect PATH --json`, check it succeeded and printed one JSON object only.
+/// Run `reefmap inspect PATH --json`, check it succeeded and printed one JSON object only, and
+/// that its `timings.total_ms` (the reading, without start-up and printing) is positive and
+/// shorter than the whole process.
 fn inspect_json(path: &Path) -> Value {
+    let start = std::time::Instant::now();
     let out = reefmap(&["inspect", path.to_str().unwrap(), "--json"]);
+    let wall_ms = start.elapsed().as_secs_f64() * 1e3;
     let stdout = String::from_utf8(out.stdout).unwrap();
     assert!(
         out.status.success(),
@@ -29,6 +33,11 @@ fn inspect_json(path: &Path) -> Value {
     );
     let value: Value = serde_json::from_str(&stdout).expect("stdout is one JSON object");
     assert!(value.is_object());
+    let total_ms = value["timings"]["total_ms"].as_f64().unwrap();
+    assert!(
+        total_ms.is_finite() && total_ms > 0.0 && total_ms < wall_ms,
+        "total_ms {total_ms} against {wall_ms:.1} ms for the whole process"
+    );
     value
 }
 
@@ -136,7 +145,6 @@ fn inspect_json_on_a_tiny_folder() {
     let pairs = &report["calibration"]["pairs"];
     assert_eq!(pairs[0]["orientation"], "horizontal");
     assert!((pairs[0]["baseline_m"].as_f64().unwrap() - 0.25).abs() < 1e-12);
-    assert!(report["timings"]["total_ms"].as_f64().unwrap() >= 0.0);
 }
 
 #[test]

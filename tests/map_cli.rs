@@ -38,23 +38,45 @@ fn json(out: &std::process::Output) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// `reefmap ARGS` (with `--json`): its object, checked against the contract of `mesh --json`
+/// (exactly the keys `vertices`, `triangles`, `level`, `cell_size_m`, `ms`; the leaf is the
+/// default 1 cm, doubling per level above the finest, 16), and `ms` (reading the level and
+/// meshing, without file I/O) against the wall time of the whole process, which also loads
+/// the octree, writes the file and starts up: finite, positive and smaller.
+fn mesh_json(args: &[&str]) -> Value {
+    let start = std::time::Instant::now();
+    let out = reefmap(args);
+    let wall_ms = start.elapsed().as_secs_f64() * 1e3;
+    let v = json(&out);
+    let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    assert_eq!(
+        keys,
+        ["cell_size_m", "level", "ms", "triangles", "vertices"],
+        "{v}"
+    );
+    let level = v["level"].as_u64().unwrap();
+    let expected_cell_m = 0.01 * f64::from(1u32 << (16 - level));
+    let cell_m = v["cell_size_m"].as_f64().unwrap();
+    assert!((cell_m - expected_cell_m).abs() < 1e-12, "{v}");
+    let ms = v["ms"].as_f64().unwrap();
+    assert!(
+        ms.is_finite() && ms > 0.0 && ms < wall_ms,
+        "ms {ms} against {wall_ms:.1} ms for the whole process: {v}"
+    );
+    v
+}
+
 #[test]
 fn mesh_writes_ply_obj_and_points_with_json() {
     let dir = tempfile::tempdir().unwrap();
     let map = saved_octree(dir.path());
     let map = map.to_str().unwrap();
     let ply = dir.path().join("mesh.ply");
-    let v = json(&reefmap(&[
-        "mesh",
-        map,
-        "--out",
-        ply.to_str().unwrap(),
-        "--json",
-    ]));
+    let v = mesh_json(&["mesh", map, "--out", ply.to_str().unwrap(), "--json"]);
     assert_eq!(v["level"], 16);
     let triangles = v["triangles"].as_u64().unwrap();
     assert!(triangles > 500, "{v}");
-    assert!(v["ms"].as_f64().unwrap() >= 0.0);
     let mesh = read_mesh_ply(&ply).unwrap();
     assert_eq!(mesh.triangles.len() as u64, triangles);
     assert_eq!(mesh.vertices.len() as u64, v["vertices"].as_u64().unwrap());
@@ -62,7 +84,7 @@ fn mesh_writes_ply_obj_and_points_with_json() {
     assert!(mesh.colors.unwrap().iter().all(|c| *c == [90, 140, 180]));
 
     let obj = dir.path().join("mesh_l15.obj");
-    let v15 = json(&reefmap(&[
+    let v15 = mesh_json(&[
         "mesh",
         map,
         "--level",
@@ -70,10 +92,15 @@ fn mesh_writes_ply_obj_and_points_with_json() {
         "--out",
         obj.to_str().unwrap(),
         "--json",
-    ]));
+    ]);
     assert_eq!(v15["level"], 15);
     assert!(v15["triangles"].as_u64().unwrap() < triangles);
     let text = std::fs::read_to_string(&obj).unwrap();
+    // The OBJ holds what the JSON counts.
+    let lines = |tag: &str| text.lines().filter(|l| l.starts_with(tag)).count() as u64;
+    assert_eq!(lines("v "), v15["vertices"].as_u64().unwrap());
+    assert_eq!(lines("vn "), v15["vertices"].as_u64().unwrap());
+    assert_eq!(lines("f "), v15["triangles"].as_u64().unwrap());
     assert!(text.lines().any(|l| l.starts_with("vn ")));
     assert!(
         text.lines()
@@ -83,7 +110,7 @@ fn mesh_writes_ply_obj_and_points_with_json() {
     // A wider kernel reaches further past the patch's border: more triangles.
     let with_radius = |r: &str| {
         let out = dir.path().join(format!("mesh_r{r}.ply"));
-        json(&reefmap(&[
+        mesh_json(&[
             "mesh",
             map,
             "--radius",
@@ -91,7 +118,7 @@ fn mesh_writes_ply_obj_and_points_with_json() {
             "--out",
             out.to_str().unwrap(),
             "--json",
-        ]))["triangles"]
+        ])["triangles"]
             .as_u64()
             .unwrap()
     };
@@ -99,14 +126,14 @@ fn mesh_writes_ply_obj_and_points_with_json() {
     assert!(narrow > 300 && wide > narrow, "{narrow} {wide}");
 
     let cloud = dir.path().join("cloud.ply");
-    let vc = json(&reefmap(&[
+    let vc = mesh_json(&[
         "mesh",
         map,
         "--points",
         "--out",
         cloud.to_str().unwrap(),
         "--json",
-    ]));
+    ]);
     assert_eq!(vc["triangles"], 0);
     let c = read_cloud_ply(&cloud).unwrap();
     assert_eq!(c.points.len() as u64, vc["vertices"].as_u64().unwrap());

@@ -1,7 +1,8 @@
 //! Census + SGM on the classic Middlebury pairs (Scharstein & Szeliski 2002, 2003), read from
 //! `$REEFMAP_DATA/middlebury`. Metric: bad-2px = fraction of the pixels with known ground truth
 //! (nonzero) whose estimate is invalid or off by more than 2 px. The bounds are what OpenCV's
-//! `StereoSGBM` scores on these files on this project's machine.
+//! `StereoSGBM` scores on these files on this project's machine, and within a tenth of a point
+//! of what this matcher scored when the bounds were set.
 //!
 //! Run with `REEFMAP_DATA=/path/to/data cargo test --release --test sgm_middlebury -- --ignored`
 //! (`--nocapture` shows the table). Compute time is a benchmark: `cargo bench --bench stereo`.
@@ -24,7 +25,16 @@ struct Pair {
     num_disparities: u32,
     /// OpenCV StereoSGBM's bad-2px here, as a fraction.
     sgbm_bad2: f64,
+    /// This matcher's bad-2px with the default (pyramid) search and the fill, as measured when
+    /// the bounds were set (deterministic: integer costs and aggregation), as a fraction; the
+    /// full search's in the table of `stereo::sgm`.
+    measured_bad2: f64,
 }
+
+/// A regression shows as more than this many points of bad-2px above `measured_bad2` (a
+/// tenth of a point: room for a compiler's floating-point choices in the sub-pixel fit, not
+/// for a change of the matcher).
+const REGRESSION_POINTS: f64 = 0.1;
 
 const PAIRS: [Pair; 4] = [
     Pair {
@@ -35,6 +45,7 @@ const PAIRS: [Pair; 4] = [
         scale: 16.0,
         num_disparities: 16,
         sgbm_bad2: 0.058,
+        measured_bad2: 0.0462,
     },
     Pair {
         name: "venus",
@@ -44,6 +55,7 @@ const PAIRS: [Pair; 4] = [
         scale: 8.0,
         num_disparities: 32,
         sgbm_bad2: 0.093,
+        measured_bad2: 0.0177,
     },
     Pair {
         name: "teddy",
@@ -53,6 +65,7 @@ const PAIRS: [Pair; 4] = [
         scale: 4.0,
         num_disparities: 64,
         sgbm_bad2: 0.245,
+        measured_bad2: 0.0940,
     },
     Pair {
         name: "cones",
@@ -62,6 +75,7 @@ const PAIRS: [Pair; 4] = [
         scale: 4.0,
         num_disparities: 64,
         sgbm_bad2: 0.217,
+        measured_bad2: 0.1080,
     },
 ];
 
@@ -140,6 +154,12 @@ fn check(name: &str) {
         b < p.sgbm_bad2,
         "{name}: bad-2px {b:.4} not below SGBM's {}",
         p.sgbm_bad2
+    );
+    assert!(
+        100.0 * (b - p.measured_bad2) < REGRESSION_POINTS,
+        "{name}: bad-2px {:.2} %, {:.2} % measured when the bound was set",
+        100.0 * b,
+        100.0 * p.measured_bad2
     );
 }
 

@@ -64,6 +64,10 @@ fn simulated_dive_reads_back_with_inspect() {
     }
     let imus: Vec<&Value> = streams.iter().filter(|s| s["kind"] == "imu").collect();
     assert_eq!(imus.len(), 1);
+    // 200 Hz from -0.5 s to half a second after the last frame (5/6 s): 367 samples, as
+    // simulate reports.
+    assert_eq!(imus[0]["count"], 367);
+    assert_eq!(imus[0]["count"], report["imu_samples"]);
     assert!(
         (imus[0]["rate_hz"].as_f64().unwrap() - 200.0).abs() < 2.0,
         "{}",
@@ -159,6 +163,14 @@ fn simulated_imu_is_consistent_with_ground_truth() {
         &["--seconds", "6", "--fps", "1", "--seed", "11"],
     );
     let (imu, gt) = imu_and_truth(dir.path());
+    // 200 Hz from half a second before the first frame (0 s) to half a second after the last
+    // (5 s): 6 s, 1201 samples, each with its ground-truth state.
+    assert_eq!(imu.len(), 1201);
+    assert_eq!(
+        imu.last().unwrap().t_ns - imu[0].t_ns,
+        6_000_000_000,
+        "-0.5 .. 5.5 s"
+    );
     assert!(
         gt.iter()
             .all(|s| s.gyro_bias_rad_s.is_some() && s.accel_bias_m_s2.is_some())
@@ -170,7 +182,8 @@ fn simulated_imu_is_consistent_with_ground_truth() {
         .map(|start| gyro_error_deg(&imu, &gt, start, start + window))
         .unzip();
     let (m, mu) = (median(&mut errors_deg), median(&mut errors_unbiased_deg));
-    assert!(errors_deg.len() >= 12);
+    // Every full 0.5 s window of the 6 s: 12.
+    assert_eq!(errors_deg.len(), 12);
     assert!(m < 0.3, "median gyro error over 0.5 s: {m} deg");
     assert!(
         mu < 0.05,
@@ -185,6 +198,8 @@ fn simulated_imu_is_consistent_with_ground_truth() {
     let mut residuals: Vec<f64> = (1..imu.len() - 1)
         .map(|k| accel_residual(&imu, &gt, k))
         .collect();
+    // Every sample but the first and the last (central differences of the velocity).
+    assert_eq!(residuals.len(), 1199);
     let m = median(&mut residuals);
     assert!(m < 0.06, "median accelerometer residual {m} m/s^2");
 }
@@ -268,7 +283,9 @@ fn issue5_jolt_rolls_and_sways_the_ground_truth_and_the_imu_follows() {
     let (_, gt0) = imu_and_truth(plain.path());
     let (imu, gt) = imu_and_truth(jolted.path());
     let t_s = |g: &GroundTruthState| (g.t_ns - 1_700_000_000_000_000_000) as f64 * 1e-9;
-    let mut peak = None;
+    // 200 Hz from -0.5 s to 3 s (half a second after the last frame, 2.5 s): 701 states.
+    assert_eq!((gt0.len(), gt.len()), (701, 701));
+    let (mut peak, mut calm, mut bumped) = (None, 0, 0);
     for (a, b) in gt0.iter().zip(&gt) {
         assert_eq!(a.t_ns, b.t_ns);
         let t = t_s(b);
@@ -286,11 +303,24 @@ fn issue5_jolt_rolls_and_sways_the_ground_truth_and_the_imu_follows() {
                 "t = {t}: {d_roll_deg} deg, {} m",
                 d.y
             );
+            calm += 1;
+        } else {
+            // Inside the jolt's second the roll and the sway follow the bump sin^4(pi s),
+            // s = t - 1 s, to their peaks of 17 degrees and 20 cm.
+            let bump = (std::f64::consts::PI * (t - 1.0)).sin().powi(4);
+            assert!(
+                (d_roll_deg - 17.0 * bump).abs() < 1e-3 && (d.y - 0.20 * bump).abs() < 1e-6,
+                "t = {t}: {d_roll_deg} deg, {} m against the bump {bump}",
+                d.y
+            );
+            bumped += 1;
         }
         if (t - 1.5).abs() < 1e-6 {
             peak = Some((d_roll_deg, d.y));
         }
     }
+    // -0.5 .. 0.995 s and 2.005 .. 3 s are calm (300 + 200 states), 1 .. 2 s jolted (201).
+    assert_eq!((calm, bumped), (500, 201));
     let (roll_deg, sway_m) = peak.expect("a ground-truth state at the jolt's centre");
     assert!((roll_deg - 17.0).abs() < 1e-3, "peak roll {roll_deg} deg");
     assert!((sway_m - 0.20).abs() < 1e-6, "peak sway {sway_m} m");
@@ -427,18 +457,48 @@ fn stereo_colour_rig_with_orientation_sensor() {
         reefmap::rig::ImuKind::Orientation
     );
     let gt = rec.ground_truth.clone().expect("ground truth").states;
-    // The orientation sensor reads the true attitude to within its noise and heading error.
-    for s in &orientation.samples {
-        let truth = gt.iter().min_by_key(|g| (g.t_ns - s.t_ns).abs()).unwrap();
-        if (truth.t_ns - s.t_ns).abs() < 1_000_000 {
-            assert!(
-                s.world_from_sensor
-                    .angle_to(&truth.world_from_body.rotation)
-                    .to_degrees()
-                    < 2.0
-            );
+    // Without a 6-DOF IMU the ground truth is one state per frame: 0 and 0.2 s.
+    assert_eq!(gt.len(), 2);
+    let samples = &orientation.samples;
+    // 100 Hz from half a second before the first frame to half a second after the last:
+    // -0.5 .. 0.7 s, 121 samples, 10 ms apart.
+    assert_eq!(samples.len(), 121);
+    assert!(
+        samples
+            .windows(2)
+            .all(|w| w[1].t_ns - w[0].t_ns == 10_000_000)
+    );
+    assert_eq!(samples[0].t_ns + 500_000_000, gt[0].t_ns);
+    // The orientation sensor reads the true attitude to within its noise (0.25 degrees per
+    // axis) and heading error (below 0.6 degrees): every sample at a frame, and every sample
+    // between the two frames against the ground truth interpolated (the diver turns by a
+    // fraction of a degree in 0.2 s).
+    let mut at_frames = 0;
+    let mut between = 0;
+    let mut worst_deg = 0.0_f64;
+    for s in samples {
+        let Some(k) = gt
+            .windows(2)
+            .position(|w| w[0].t_ns <= s.t_ns && s.t_ns <= w[1].t_ns)
+        else {
+            continue;
+        };
+        let (g0, g1) = (&gt[k], &gt[k + 1]);
+        let u = (s.t_ns - g0.t_ns) as f64 / (g1.t_ns - g0.t_ns) as f64;
+        let truth = g0
+            .world_from_body
+            .rotation
+            .slerp(&g1.world_from_body.rotation, u);
+        let error_deg = s.world_from_sensor.angle_to(&truth).to_degrees();
+        assert!(error_deg < 2.0, "t_ns {}: {error_deg} deg", s.t_ns);
+        worst_deg = worst_deg.max(error_deg);
+        if s.t_ns == g0.t_ns || s.t_ns == g1.t_ns {
+            at_frames += 1;
+        } else {
+            between += 1;
         }
     }
+    assert_eq!((at_frames, between), (2, 19), "worst {worst_deg} deg");
     let frame = rec.frames().next().unwrap().unwrap();
     assert_eq!(frame.images[0].color(), image::ColorType::Rgb8);
     assert_eq!(

@@ -165,6 +165,10 @@ fn trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
     let rect = Rectification::new(&rig.calib, &[0, 1, 2], &RectifyParams::default()).unwrap();
     let [sh, sv, sf] = scores_at(&rig, &world, &rect, 1.0);
     eprintln!("horizontal {sh:?}\nvertical {sv:?}\nfused {sf:?}");
+    // Measured (deterministic; the bounds a tenth above): fused bad-1 0.79 %, MAE 0.172 px;
+    // the pairs 1.82 and 1.84 %.
+    assert!(sf.bad_1 < 0.0087, "fused bad-1 {}", sf.bad_1);
+    assert!(sf.mae_px < 0.19, "fused MAE {} px", sf.mae_px);
     assert!(
         sf.bad_1 < sh.bad_1 && sf.bad_1 < sv.bad_1,
         "bad-1: fused {} vs {} / {}",
@@ -203,6 +207,8 @@ fn fast_fusion_beats_either_pair_over_the_whole_frame() {
     };
     let [sh, sv, sf] = scores(&frame_with_strips_at(&rig, &world, &rect, 1.0), &dp);
     eprintln!("horizontal {sh:?}\nvertical {sv:?}\nfused {sf:?}");
+    // Measured: fused bad-1 8.47 %, the pairs 8.96 and 11.36 %.
+    assert!(sf.bad_1 < 0.093, "fused bad-1 {}", sf.bad_1);
     assert!(
         sf.bad_1 < sh.bad_1 && sf.bad_1 < sv.bad_1,
         "bad-1: fused {} vs {} / {}",
@@ -242,6 +248,21 @@ fn trinocular_fusion_on_the_default_dive() {
         );
     }
     let [h, v, f] = sums;
+    // Measured (deterministic; the bounds a tenth above): bad-1 13.45 / 13.85 / 12.05 %,
+    // bad-2 11.22 / 11.65 / 10.27 %, MAE 0.750 / 0.599 / 0.553 px (horizontal / vertical /
+    // fused); fused coverage 93.0 %.
+    assert!(
+        f[0] < 0.133 && f[1] < 0.113,
+        "fused bad-1 {}, bad-2 {}",
+        f[0],
+        f[1]
+    );
+    assert!(
+        f[2] < 0.61 && f[3] > 0.92,
+        "fused MAE {} px, coverage {}",
+        f[2],
+        f[3]
+    );
     assert!(
         f[1] < h[1] && f[1] < v[1],
         "bad-2: fused {} vs {} / {}",
@@ -290,6 +311,10 @@ fn quality_trinocular_fusion_beats_either_pair_on_a_simulated_frame() {
         };
         let [sh, sv, sf] = scores(&frame, &dp);
         eprintln!("{search:?}\nhorizontal {sh:?}\nvertical {sv:?}\nfused {sf:?}");
+        // Measured: fused bad-1 0.52 % (pyramid) and 0.49 % (full), MAE 0.174 px; the pairs
+        // 1.4-1.8 %.
+        assert!(sf.bad_1 < 0.0058, "{search:?} fused bad-1 {}", sf.bad_1);
+        assert!(sf.mae_px < 0.19, "{search:?} fused MAE {} px", sf.mae_px);
         assert!(
             sf.bad_1 < sh.bad_1 && sf.bad_1 < sv.bad_1,
             "{search:?} bad-1: fused {} vs {} / {}",
@@ -351,6 +376,23 @@ fn quality_trinocular_fusion_on_the_default_dive() {
         );
     }
     let [h, v, f, ff] = sums;
+    // The table of the module docs of `stereo::sgm` (deterministic; the bounds a tenth above):
+    // quality bad-1 3.05 / 2.79 / 1.62 % (horizontal / vertical / fused), fused bad-2 0.56 %,
+    // MAE 0.213 px; fast fused bad-1 12.05 %.
+    assert!(
+        h[0] < 0.034 && v[0] < 0.031,
+        "pairs bad-1 {} / {}",
+        h[0],
+        v[0]
+    );
+    assert!(
+        f[0] < 0.018 && f[1] < 0.0062,
+        "fused bad-1 {}, bad-2 {}",
+        f[0],
+        f[1]
+    );
+    assert!(f[4] < 0.235, "fused MAE {} px", f[4]);
+    assert!(ff[0] < 0.133, "fast fused bad-1 {}", ff[0]);
     for (i, name) in [(0, "bad-1"), (1, "bad-2")] {
         assert!(
             f[i] < h[i] && f[i] < v[i] && f[i] < ff[i],

@@ -631,47 +631,6 @@ fn add_fractional(
     }
 }
 
-/// The per-pixel form of [`diff_row`] for one candidate (integer ratios; fractional ones share
-/// [`add_fractional`]): the reference its runs are tested against.
-#[cfg(test)]
-fn diff_row_reference(
-    reference: &Plane,
-    partners: &[PartnerPlane],
-    y: usize,
-    out: &mut [u16],
-    shift: impl Fn(usize) -> i32,
-) {
-    let (w, h) = (reference.w, reference.h);
-    let l = &reference.px[y * w..(y + 1) * w];
-    let (truncate, outside) = cost_limits(partners.len());
-    out.fill(0);
-    for p in partners {
-        let px = &p.plane.px;
-        for x in 0..w {
-            let s = shift(x);
-            match (p.along, p.ratio == 1.0) {
-                (Along::X, true) => {
-                    let xr = x as i32 - s;
-                    out[x] += if xr >= 0 && (xr as usize) < w {
-                        u16::from(l[x].abs_diff(px[y * w + xr as usize])).min(truncate)
-                    } else {
-                        outside
-                    };
-                }
-                (Along::Y, true) => {
-                    let yr = y as i32 - s;
-                    out[x] += if yr >= 0 && (yr as usize) < h {
-                        u16::from(l[x].abs_diff(px[yr as usize * w + x])).min(truncate)
-                    } else {
-                        outside
-                    };
-                }
-                (_, false) => add_fractional(reference, p, y, out, x..x + 1, s, truncate, outside),
-            }
-        }
-    }
-}
-
 /// With several partners, the largest absolute difference one pair's pixel contributes
 /// (truncated AD): where one partner sees something else (marine snow, a fish, an occlusion)
 /// that pair costs no more than this, so the other pairs' evidence still decides. A single
@@ -1594,32 +1553,98 @@ pub(crate) mod tests {
         );
     }
 
-    #[test]
-    fn diff_row_runs_equal_the_per_pixel_reference() {
-        let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let (w, h) = (53, 29);
+    /// The cost of reference pixel `(x, y)` at disparity `d`, summed over the partners, written
+    /// out from the documented semantics ([`diff_row`], [`TRUNCATE_MULTI`], [`OUT_OF_IMAGE`],
+    /// [`OUTSIDE_MULTI`]) without [`add_fractional`], [`cost_limits`] or any other helper of the
+    /// cost path. Partner `p` is read at `x - d p.ratio` along X (`y - d p.ratio` along Y). A
+    /// ratio of exactly 1 reads the pixel there, inside when it is in the image; any other ratio
+    /// interpolates linearly between the two pixels around the position, inside when both are in
+    /// the image (also where the position falls on a pixel, as for a ratio of 2). The position is
+    /// computed in `f32`, the precision of `Partner::ratio`; everything after it exactly, in
+    /// `f64`: `(1 - f) a + f b`, the absolute difference to the reference pixel rounded to the
+    /// nearest integer (halves up), truncated at `TRUNCATE_MULTI` with several partners and not
+    /// at all with one. A position outside costs `OUTSIDE_MULTI` with several partners and
+    /// `OUT_OF_IMAGE` with one. The sum is a `u32` (the production's sums are `u16`).
+    ///
+    /// The production interpolates in `f32` (`a + f (b - a)`): exact, and so equal to this, where
+    /// the ratio's fractions have few bits (0.5, 0.75, 1.25, 1.5); a ratio like 1.3 may round a
+    /// difference within an `f32` ulp of a half the other way.
+    fn cost_by_definition(
+        reference: &Plane,
+        partners: &[PartnerPlane],
+        x: usize,
+        y: usize,
+        d: i32,
+    ) -> u32 {
+        let (w, h) = (reference.w, reference.h);
+        let (cap, outside) = if partners.len() == 1 {
+            (u32::MAX, u32::from(OUT_OF_IMAGE))
+        } else {
+            (u32::from(TRUNCATE_MULTI), u32::from(OUTSIDE_MULTI))
+        };
+        let own = f64::from(reference.px[y * w + x]);
+        let mut total = 0;
+        for p in partners {
+            // The partner's pixel `i` along its direction through (x, y), and the line's length.
+            let at = |i: usize| match p.along {
+                Along::X => f64::from(p.plane.px[y * w + i]),
+                Along::Y => f64::from(p.plane.px[i * w + x]),
+            };
+            let (mine, len) = match p.along {
+                Along::X => (x, w),
+                Along::Y => (y, h),
+            };
+            let difference = if p.ratio == 1.0 {
+                let pos = mine as i64 - i64::from(d);
+                (0..len as i64)
+                    .contains(&pos)
+                    .then(|| (own - at(pos as usize)).abs())
+            } else {
+                let pos = f64::from(mine as f32 - d as f32 * p.ratio);
+                let below = pos.floor();
+                (below >= 0.0 && below + 1.0 <= (len - 1) as f64).then(|| {
+                    let (i, f) = (below as usize, pos - below);
+                    (own - ((1.0 - f) * at(i) + f * at(i + 1))).abs()
+                })
+            };
+            total += match difference {
+                Some(ad) => (ad.round() as u32).min(cap),
+                None => outside,
+            };
+        }
+        total
+    }
+
+    /// Random planes and partner layouts for the cost tests: odd sizes; ratios of 1, of 2 (an
+    /// integer read by the fractional path), fractional ones along either direction, one to three
+    /// partners, led by either pair.
+    fn cost_layouts(rng: &mut ChaCha8Rng, w: usize, h: usize) -> (Plane, Vec<Vec<PartnerPlane>>) {
         let mut plane = || Plane {
             w,
             h,
             px: (0..w * h).map(|_| rng.random_range(0..=255u8)).collect(),
         };
         let reference = plane();
-        let (right, below) = (plane(), plane());
-        let layouts: Vec<Vec<PartnerPlane>> = [
+        let (right, below, far) = (plane(), plane(), plane());
+        let layouts = [
             vec![(Along::X, 1.0)],
             vec![(Along::Y, 1.0)],
             vec![(Along::X, 1.0), (Along::Y, 1.0)],
             vec![(Along::X, 1.0), (Along::Y, 1.5)],
             vec![(Along::X, 0.75)],
+            vec![(Along::Y, 0.75)],
+            vec![(Along::Y, 1.0), (Along::X, 2.0)],
+            vec![(Along::X, 1.0), (Along::Y, 1.25), (Along::X, 0.5)],
         ]
         .iter()
         .map(|l| {
             l.iter()
-                .map(|&(along, ratio)| PartnerPlane {
-                    plane: if along == Along::X {
-                        right.clone()
-                    } else {
-                        below.clone()
+                .enumerate()
+                .map(|(i, &(along, ratio))| PartnerPlane {
+                    plane: match (along, i) {
+                        (Along::Y, _) => below.clone(),
+                        (Along::X, 2) => far.clone(),
+                        (Along::X, _) => right.clone(),
                     },
                     along,
                     ratio,
@@ -1627,6 +1652,14 @@ pub(crate) mod tests {
                 .collect()
         })
         .collect();
+        (reference, layouts)
+    }
+
+    #[test]
+    fn diff_row_equals_the_costs_by_definition() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (w, h) = (53, 29);
+        let (reference, layouts) = cost_layouts(&mut rng, w, h);
         // Per-pixel predictions in runs of 1 to 9 pixels, some far outside the image.
         let mut predictions = Vec::new();
         for _ in 0..40 {
@@ -1640,8 +1673,14 @@ pub(crate) mod tests {
             p.truncate(w);
             predictions.push(p);
         }
-        let mut slow = vec![0u16; w];
+        let slow = |partners: &[PartnerPlane], y: usize, shift: &dyn Fn(usize) -> i32| {
+            (0..w)
+                .map(|x| cost_by_definition(&reference, partners, x, y, shift(x)))
+                .collect::<Vec<u32>>()
+        };
+        let widen = |row: &[u16]| row.iter().map(|&c| u32::from(c)).collect::<Vec<u32>>();
         for partners in &layouts {
+            let ratios: Vec<f32> = partners.iter().map(|p| p.ratio).collect();
             for y in [0, 1, 7, h / 2, h - 2, h - 1] {
                 // The full search's candidates: one run over the row, consecutive disparities.
                 let whole = [Run {
@@ -1657,8 +1696,9 @@ pub(crate) mod tests {
                 let mut fast = vec![0u16; all.len() * w];
                 diff_row(&reference, partners, y, &mut fast, all);
                 for (k, row) in fast.chunks_exact(w).enumerate() {
-                    diff_row_reference(&reference, partners, y, &mut slow, |_| k as i32 - 60);
-                    assert_eq!(row, &slow[..], "row {y}, d {}", k as i32 - 60);
+                    let d = k as i32 - 60;
+                    let expected = slow(partners, y, &|_| d);
+                    assert_eq!(widen(row), expected, "{ratios:?}: row {y}, d {d}");
                 }
                 // The refinement's: two hypotheses, a few offsets around each.
                 for pair in predictions.chunks_exact(2) {
@@ -1673,12 +1713,432 @@ pub(crate) mod tests {
                     diff_row(&reference, partners, y, &mut fast, candidates);
                     for (c, row) in fast.chunks_exact(w).enumerate() {
                         let (p, delta) = (&pair[c / 5], (c % 5) as i32 - 2);
-                        diff_row_reference(&reference, partners, y, &mut slow, |x| p[x] + delta);
-                        assert_eq!(row, &slow[..], "row {y}, candidate {c}");
+                        let expected = slow(partners, y, &|x| p[x] + delta);
+                        assert_eq!(widen(row), expected, "{ratios:?}: row {y}, candidate {c}");
                     }
                 }
             }
         }
+    }
+
+    #[test]
+    fn diff_row_with_a_ratio_of_1_3_is_within_a_rounding_of_the_definition() {
+        // 1.3 has no short binary fraction: the production's f32 interpolation may round a
+        // difference that lies within an ulp of a half the other way, by one grey level.
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let (w, h) = (53, 29);
+        let (reference, layouts) = cost_layouts(&mut rng, w, h);
+        let mut partners = layouts[3].clone();
+        partners[1].ratio = 1.3;
+        let (mut off_by_one, mut n) = (0, 0);
+        for y in 0..h {
+            let whole = [Run {
+                start: 0,
+                end: w,
+                shift: -60,
+            }];
+            let all = Candidates {
+                hypotheses: &[&whole],
+                first: 0,
+                count: 121,
+            };
+            let mut fast = vec![0u16; all.len() * w];
+            diff_row(&reference, &partners, y, &mut fast, all);
+            for (k, row) in fast.chunks_exact(w).enumerate() {
+                let d = k as i32 - 60;
+                for (x, &c) in row.iter().enumerate() {
+                    let expected = cost_by_definition(&reference, &partners, x, y, d);
+                    let gap = u32::from(c).abs_diff(expected);
+                    assert!(gap <= 1, "row {y}, x {x}, d {d}: {c} against {expected}");
+                    off_by_one += usize::from(gap == 1);
+                    n += 1;
+                }
+            }
+        }
+        // Measured: 9 of 185 977.
+        assert!(
+            off_by_one * 10_000 <= n,
+            "{off_by_one} of {n} costs off by one"
+        );
+    }
+
+    /// [`block_match_multi`] at a single pyramid level (`levels: Some(0)`: the full search alone)
+    /// from the definitions in the docs, pixel by pixel, with no running sums, no shared volume
+    /// and no helper of the production's cost path: the prefilter `128 + I - mean`, the mean
+    /// over the `(2p+1)²` window clipped at the borders rounded as `(s + n / 2) / n`; window
+    /// costs, [`cost_by_definition`] summed over the clipped `(2r+1)²` window; the first minimum
+    /// over the disparities; uniqueness against the best non-adjacent cost; texture (the halved
+    /// central differences summed over the clipped window) against `min_texture (2r+1)²`; the
+    /// left-right check, for which the first partner's pixel `q = p - d` along its direction
+    /// takes the first minimum of the first pair's costs alone over the disparities `d'` whose
+    /// `q + d'` lies in the reference image; the equiangular sub-pixel offset.
+    fn single_level_by_definition(
+        reference: &GrayImage,
+        partners: &[Partner<'_>],
+        params: &DisparityParams,
+    ) -> Vec<f32> {
+        let (w, h) = (reference.width() as usize, reference.height() as usize);
+        let clipped = |c: usize, r: usize, len: usize| c.saturating_sub(r)..=(c + r).min(len - 1);
+        let filtered = |img: &GrayImage| -> Plane {
+            let raw = img.as_raw();
+            let px = match params.prefilter_radius {
+                None => raw.clone(),
+                Some(p) => (0..w * h)
+                    .map(|i| {
+                        let (x, y, p) = (i % w, i / w, p as usize);
+                        let (mut s, mut n) = (0u32, 0u32);
+                        for yy in clipped(y, p, h) {
+                            for xx in clipped(x, p, w) {
+                                s += u32::from(raw[yy * w + xx]);
+                                n += 1;
+                            }
+                        }
+                        let mean = ((s + n / 2) / n) as i32;
+                        (128 + i32::from(raw[i]) - mean).clamp(0, 255) as u8
+                    })
+                    .collect(),
+            };
+            Plane { w, h, px }
+        };
+        let left = filtered(reference);
+        let planes: Vec<PartnerPlane> = partners
+            .iter()
+            .map(|p| PartnerPlane {
+                plane: filtered(p.image),
+                along: p.along,
+                ratio: p.ratio,
+            })
+            .collect();
+        let (r, n_d, d_min) = (
+            params.window_radius as usize,
+            params.num_disparities as usize,
+            params.min_disparity,
+        );
+        // Window costs [k][y][x] of all the partners and of the first alone.
+        let volume = |set: &[PartnerPlane]| -> Vec<u32> {
+            (0..n_d * w * h)
+                .map(|i| {
+                    let (k, y, x) = (i / (w * h), i / w % h, i % w);
+                    let mut s = 0;
+                    for yy in clipped(y, r, h) {
+                        for xx in clipped(x, r, w) {
+                            s += cost_by_definition(&left, set, xx, yy, d_min + k as i32);
+                        }
+                    }
+                    s
+                })
+                .collect()
+        };
+        let (all, first) = (volume(&planes), volume(&planes[..1]));
+        let cost = |v: &[u32], k: usize, x: usize, y: usize| v[(k * h + y) * w + x];
+        // The lowest k among the least costs.
+        let first_minimum = |costs: &mut dyn Iterator<Item = (usize, u32)>| {
+            let mut best: Option<(usize, u32)> = None;
+            for (k, c) in costs {
+                if best.is_none_or(|(_, b)| c < b) {
+                    best = Some((k, c));
+                }
+            }
+            best
+        };
+        // (x, y) moved by d along the first partner's direction, where that is in the image.
+        let step = |x: usize, y: usize, d: i32| {
+            let (xx, yy) = match partners[0].along {
+                Along::X => (x as i64 + i64::from(d), y as i64),
+                Along::Y => (x as i64, y as i64 + i64::from(d)),
+            };
+            ((0..w as i64).contains(&xx) && (0..h as i64).contains(&yy))
+                .then_some((xx as usize, yy as usize))
+        };
+        let window_px = ((2 * r + 1) * (2 * r + 1)) as f32;
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let (k, best) = first_minimum(&mut (0..n_d).map(|k| (k, cost(&all, k, x, y))))
+                    .expect("at least one disparity");
+                if params.uniqueness > 0.0 {
+                    let second = (0..n_d)
+                        .filter(|&j| j.abs_diff(k) > 1)
+                        .map(|j| cost(&all, j, x, y))
+                        .min()
+                        .unwrap_or(u32::from(u16::MAX));
+                    if best as f32 > (1.0 - params.uniqueness) * second as f32 {
+                        return f32::INFINITY;
+                    }
+                }
+                if params.min_texture > 0.0 {
+                    let mut t = 0;
+                    for yy in clipped(y, r, h) {
+                        let row = &left.px[yy * w..(yy + 1) * w];
+                        for xx in clipped(x, r, w) {
+                            let (a, b) = (row[xx.saturating_sub(1)], row[(xx + 1).min(w - 1)]);
+                            t += u32::from(a.abs_diff(b)) / 2;
+                        }
+                    }
+                    if (t as f32) < params.min_texture * window_px {
+                        return f32::INFINITY;
+                    }
+                }
+                let d = d_min + k as i32;
+                let Some((qx, qy)) = step(x, y, -d) else {
+                    return f32::INFINITY;
+                };
+                let back = first_minimum(&mut (0..n_d).filter_map(|j| {
+                    let (px, py) = step(qx, qy, d_min + j as i32)?;
+                    Some((j, cost(&first, j, px, py)))
+                }));
+                let Some((back, _)) = back else {
+                    return f32::INFINITY;
+                };
+                if back.abs_diff(k) as f32 > params.lr_tolerance_px {
+                    return f32::INFINITY;
+                }
+                let sub = if params.subpixel && k > 0 && k + 1 < n_d {
+                    let (a, b, c) = (
+                        cost(&all, k - 1, x, y) as f32,
+                        best as f32,
+                        cost(&all, k + 1, x, y) as f32,
+                    );
+                    let den = 2.0 * (a.max(c) - b);
+                    if den > 0.0 {
+                        ((a - c) / den).clamp(-0.5, 0.5)
+                    } else {
+                        0.0
+                    }
+                } else {
+                    0.0
+                };
+                d as f32 + sub
+            })
+            .collect()
+    }
+
+    /// A reference image and its partners looking at a plane of disparity `c + a x + b y` (the
+    /// map's units) covered by `tex` (reference coordinates, `pad` pixels of margin around the
+    /// image, `tw` wide), with uniform noise of up to `noise` grey levels: partner
+    /// `(along, ratio)` sees the reference's `(x, y)` at `(x - ratio d, y)` or
+    /// `(x, y - ratio d)`. Each partner pixel is rendered by solving exactly for the reference
+    /// point behind it (the plane's disparity is affine) and sampling the texture there
+    /// bilinearly.
+    #[allow(clippy::too_many_arguments)]
+    fn plane_views(
+        w: u32,
+        h: u32,
+        (c, a, b): (f32, f32, f32),
+        partners: &[(Along, f32)],
+        (tex, tw, pad): (&[f32], u32, u32),
+        noise: f32,
+        seed: u64,
+    ) -> (GrayImage, Vec<GrayImage>) {
+        let th = tex.len() as u32 / tw;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut view = |at: &dyn Fn(f32, f32) -> (f32, f32)| {
+            GrayImage::from_fn(w, h, |x, y| {
+                let (xr, yr) = at(x as f32, y as f32);
+                let v = sample(tex, tw, th, xr + pad as f32, yr + pad as f32)
+                    + rng.random_range(-noise..=noise);
+                image::Luma([v.round().clamp(0.0, 255.0) as u8])
+            })
+        };
+        let reference = view(&|x, y| (x, y));
+        let partners = partners
+            .iter()
+            .map(|&(along, ratio)| match along {
+                // x' = x - ratio (c + a x + b y)
+                Along::X => view(&|x, y| ((x + ratio * (c + b * y)) / (1.0 - ratio * a), y)),
+                Along::Y => view(&|x, y| (x, (y + ratio * (c + a * x)) / (1.0 - ratio * b))),
+            })
+            .collect();
+        (reference, partners)
+    }
+
+    #[test]
+    fn single_level_equals_the_definition() {
+        let (w, h, pad) = (47u32, 33u32, 48u32);
+        let tex = texture(w + 2 * pad, h + 2 * pad, 21);
+        let plane = (3.0, 0.05, 0.03);
+        let layouts = [
+            vec![(Along::X, 1.0)],
+            vec![(Along::Y, 1.0)],
+            vec![(Along::X, 1.0), (Along::Y, 1.5)],
+            vec![(Along::X, 1.0), (Along::Y, 0.75), (Along::X, 2.0)],
+            vec![(Along::Y, 1.0), (Along::X, 1.25)],
+        ];
+        let params = [
+            DisparityParams {
+                min_disparity: -5,
+                num_disparities: 19,
+                window_radius: 2,
+                levels: Some(0),
+                prefilter_radius: None,
+                ..DisparityParams::default()
+            },
+            DisparityParams {
+                min_disparity: -3,
+                num_disparities: 14,
+                window_radius: 1,
+                levels: Some(0),
+                prefilter_radius: Some(3),
+                uniqueness: 0.05,
+                min_texture: 4.0,
+                lr_tolerance_px: 0.0,
+                ..DisparityParams::default()
+            },
+        ];
+        for (i, layout) in layouts.iter().enumerate() {
+            let (reference, images) =
+                plane_views(w, h, plane, layout, (&tex, w + 2 * pad, pad), 2.0, i as u64);
+            let partners: Vec<Partner> = layout
+                .iter()
+                .zip(&images)
+                .map(|(&(along, ratio), image)| Partner {
+                    image,
+                    along,
+                    ratio,
+                })
+                .collect();
+            for p in &params {
+                let fast = block_match_multi(&reference, &partners, p).expect("a map");
+                let slow = single_level_by_definition(&reference, &partners, p);
+                let valid = slow.iter().filter(|d| d.is_finite()).count();
+                assert!(valid * 4 > slow.len(), "{layout:?}: {valid} valid");
+                for (j, (a, b)) in fast.data.iter().zip(&slow).enumerate() {
+                    assert_eq!(
+                        a.to_bits(),
+                        b.to_bits(),
+                        "{layout:?}, ({}, {}): {a} against {b}",
+                        j % w as usize,
+                        j / w as usize
+                    );
+                }
+            }
+        }
+    }
+
+    /// Over the pixels that `keep(x, y, truth)` selects: bad-1 (invalid or more than 1 px off,
+    /// percent), the mean absolute error of the valid ones (px) and the valid fraction
+    /// (percent).
+    fn plane_score(
+        map: &DisparityMap,
+        (c, a, b): (f32, f32, f32),
+        keep: impl Fn(f32, f32, f32) -> bool,
+    ) -> (f64, f64, f64) {
+        let (mut bad, mut valid, mut sum, mut n) = (0usize, 0usize, 0.0, 0usize);
+        for y in 0..map.height {
+            for x in 0..map.width {
+                let (xf, yf) = (x as f32, y as f32);
+                let truth = c + a * xf + b * yf;
+                if !keep(xf, yf, truth) {
+                    continue;
+                }
+                n += 1;
+                match map.get(x, y) {
+                    Some(d) => {
+                        valid += 1;
+                        sum += f64::from((d - truth).abs());
+                        bad += usize::from((d - truth).abs() > 1.0);
+                    }
+                    None => bad += 1,
+                }
+            }
+        }
+        let n = n.max(1) as f64;
+        (
+            100.0 * bad as f64 / n,
+            sum / valid.max(1) as f64,
+            100.0 * valid as f64 / n,
+        )
+    }
+
+    #[test]
+    fn a_vertical_partner_at_a_ratio_of_1_3_is_accurate() {
+        // A trinocular layout whose vertical baseline is 1.3 times the horizontal one, looking at
+        // a slanted plane (disparity 10.4 to 27.9 px, 13.5 to 36.3 px in the vertical pair),
+        // with 3 grey levels of noise. Scored where both partners see the point, 4 px in from
+        // the borders; the strips only one pair sees, along the left and top borders, too.
+        // The matcher is deterministic: the bounds sit a tenth above the figures measured.
+        let (w, h, pad) = (320u32, 240u32, 64u32);
+        let (tw, th) = (w + 2 * pad, h + 2 * pad);
+        let plane = (10.4, 0.04, 0.02);
+        let ratio = 1.3;
+        let seen_by_both = |x: f32, y: f32, d: f32| {
+            x >= d + 4.0 && y >= ratio * d + 4.0 && x < (w - 4) as f32 && y < (h - 4) as f32
+        };
+        let whole = |x: f32, y: f32, _: f32| {
+            (4.0..(w - 4) as f32).contains(&x) && (4.0..(h - 4) as f32).contains(&y)
+        };
+        let params = DisparityParams::default();
+        let run = |tex: &[f32], told: f32, with_vertical: bool| {
+            let layout = [(Along::X, 1.0), (Along::Y, ratio)];
+            let (reference, images) = plane_views(w, h, plane, &layout, (tex, tw, pad), 3.0, 7);
+            let partners = [
+                Partner {
+                    image: &images[0],
+                    along: Along::X,
+                    ratio: 1.0,
+                },
+                Partner {
+                    image: &images[1],
+                    along: Along::Y,
+                    ratio: told,
+                },
+            ];
+            let n = if with_vertical { 2 } else { 1 };
+            block_match_multi(&reference, &partners[..n], &params).expect("a map")
+        };
+
+        // A random texture: the pair alone does well already; the third view must not spoil it.
+        let random = texture(tw, th, 31);
+        let fused = run(&random, ratio, true);
+        let (bad, err, valid) = plane_score(&fused, plane, seen_by_both);
+        let (bad_whole, _, _) = plane_score(&fused, plane, whole);
+        let (bad_pair, err_pair, _) = plane_score(&run(&random, ratio, false), plane, seen_by_both);
+        let (bad_told_1, _, _) = plane_score(&run(&random, 1.0, true), plane, seen_by_both);
+        println!(
+            "random: fused bad-1 {bad:.2} %, error {err:.3} px, valid {valid:.1} %, whole frame \
+             {bad_whole:.2} %; pair {bad_pair:.2} %, {err_pair:.3} px; ratio told 1: {bad_told_1:.1} %"
+        );
+        // Measured: fused bad-1 3.37 %, 0.090 px, 7.59 % over the whole frame; the pair 2.12 %,
+        // 0.109 px. On this texture the third view costs a little bad-1 (more as the vertical
+        // disparities grow against a fronto-parallel window on the slanted plane: 2.53 % at a
+        // ratio of 1, 4.17 % at 1.5, 8.8 % at 2) and gains sub-pixel accuracy.
+        assert!(bad < 3.7, "bad-1 {bad:.2} %");
+        assert!(
+            err < 0.1 && err < err_pair,
+            "mean error {err:.3} px, pair {err_pair:.3} px"
+        );
+        assert!(
+            bad_whole < 8.3,
+            "bad-1 over the whole frame {bad_whole:.2} %"
+        );
+        assert!(bad_pair < 2.4, "the pair's bad-1 {bad_pair:.2} %");
+        // The ratio is used: told 1, the vertical pair votes for 1.3 times the disparity.
+        // Measured 60.6 %.
+        assert!(bad_told_1 > 50.0, "ratio told 1: bad-1 {bad_told_1:.1} %");
+
+        // The texture repeated every 24 px along x: the horizontal pair alone cannot tell d from
+        // about d + 25; the vertical pair, at 1.3 times the disparity, must decide.
+        let base = texture(tw, th, 33);
+        let period = 24;
+        let stripes: Vec<f32> = (0..tw * th)
+            .map(|i| base[(i / tw * tw + 8 + i % tw % period) as usize])
+            .collect();
+        let fused = run(&stripes, ratio, true);
+        let (bad, err, valid) = plane_score(&fused, plane, seen_by_both);
+        let (bad_pair, _, _) = plane_score(&run(&stripes, ratio, false), plane, seen_by_both);
+        let (bad_told_1, _, _) = plane_score(&run(&stripes, 1.0, true), plane, seen_by_both);
+        println!(
+            "repeated: fused bad-1 {bad:.2} %, error {err:.3} px, valid {valid:.1} %; pair \
+             {bad_pair:.1} %; ratio told 1: {bad_told_1:.1} %"
+        );
+        // Measured: fused bad-1 58.8 % (valid 43.1 %, 1.38 px), the pair 79.8 %, told 1 89.8 %.
+        // Most of what remains is invalid: the left-right check runs against the first
+        // (horizontal) pair alone, which cannot tell the periods apart.
+        assert!(bad < 65.0, "bad-1 {bad:.2} %");
+        assert!(valid > 39.0, "valid {valid:.1} %");
+        assert!(err < 1.55, "mean error {err:.3} px");
+        assert!(bad_pair > 75.0, "the pair alone: bad-1 {bad_pair:.1} %");
+        assert!(bad_told_1 > 85.0, "ratio told 1: bad-1 {bad_told_1:.1} %");
     }
 
     #[test]

@@ -1821,82 +1821,64 @@ mod tests {
         }
     }
 
-    /// Run once with `--ignored --nocapture` to print the timings of the issue.
+    /// The work the issue's timings covered (the trinocular rectification at 640x480, its gray
+    /// and RGB remaps) in a one-thread pool and in a four-thread one (more threads than rows
+    /// per chunk need not be cores): the tables and the images must be identical, as PRODUCT.md
+    /// asks of parallel code, and the RGB remap must be the gray remap of each channel (the
+    /// gray remap is checked against the f64 reference above). The timings themselves belong
+    /// in `benches/stereo.rs`.
     #[test]
-    #[ignore]
-    fn timings() {
-        use std::time::Instant;
-        // The fastest of `n` runs (wall clock): the machine may be shared.
-        fn fastest_ms(n: usize, mut f: impl FnMut()) -> f64 {
-            (0..n)
-                .map(|_| {
-                    let start = Instant::now();
-                    f();
-                    start.elapsed().as_secs_f64() * 1e3
-                })
-                .fold(f64::INFINITY, f64::min)
-        }
-        // This process's CPU time (user + system, all threads), seconds, from /proc (Linux).
-        fn cpu_s() -> f64 {
-            let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-            let fields: Vec<&str> = stat
-                .rsplit(')')
-                .next()
-                .unwrap_or("")
-                .split_whitespace()
-                .collect();
-            let ticks = |i: usize| {
-                fields
-                    .get(i)
-                    .and_then(|v| v.parse::<f64>().ok())
-                    .unwrap_or(f64::NAN)
-            };
-            // utime and stime are fields 14 and 15 of stat, 12 and 13 after the command name.
-            (ticks(11) + ticks(12)) / 100.0
-        }
-        // CPU milliseconds per call over `n` calls (10 ms resolution overall).
-        fn cpu_ms(n: usize, mut f: impl FnMut()) -> f64 {
-            let start = cpu_s();
-            for _ in 0..n {
-                f();
-            }
-            (cpu_s() - start) * 1e3 / n as f64
-        }
+    fn rectification_and_remaps_do_not_depend_on_the_thread_count() {
         let calib = calib("aquasensor-v1");
-        let src = noise_image(640, 480, 1);
-        let rgb = DynamicImage::ImageLuma8(src.clone()).to_rgb8();
-        for threads in [1, rayon::current_num_threads()] {
+        let cameras = [0, 1, 2];
+        let planes: Vec<GrayImage> = (0..3).map(|c| noise_image(640, 480, 20 + c)).collect();
+        let rgb = RgbImage::from_fn(640, 480, |x, y| {
+            image::Rgb(std::array::from_fn(|c| planes[c].get_pixel(x, y).0[0]))
+        });
+        let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
-                .unwrap();
+                .expect("a thread pool");
             pool.install(|| {
-                let new_ms = fastest_ms(5, || {
-                    std::hint::black_box(rectify(&calib, &[0, 1, 2]));
-                });
-                let new_cpu_ms = cpu_ms(10, || {
-                    std::hint::black_box(rectify(&calib, &[0, 1, 2]));
-                });
-                let rect = rectify(&calib, &[0, 1, 2]);
-                let gray_ms = fastest_ms(200, || {
-                    std::hint::black_box(rect.remap(1, &src).unwrap());
-                });
-                let gray_cpu_ms = cpu_ms(1000, || {
-                    std::hint::black_box(rect.remap(1, &src).unwrap());
-                });
-                let rgb_ms = fastest_ms(50, || {
-                    std::hint::black_box(rect.remap_rgb(1, &rgb).unwrap());
-                });
-                let reference_ms = fastest_ms(2, || {
-                    std::hint::black_box(rect.remap_reference(1, &src).unwrap());
-                });
-                eprintln!(
-                    "{threads} thread(s), fastest wall: Rectification::new (3 cameras, 640x480) \
-                     {new_ms:.1} ms; remap 640x480 gray {gray_ms:.3} ms, rgb {rgb_ms:.3} ms; \
-                     f64 reference {reference_ms:.1} ms. CPU time: new {new_cpu_ms:.1} ms, \
-                     gray remap {gray_cpu_ms:.3} ms"
-                );
-            });
+                let rect = rectify(&calib, &cameras);
+                let images: Vec<(Vec<GrayImage>, RgbImage)> = cameras
+                    .iter()
+                    .map(|&cam| {
+                        let gray = planes.iter().map(|p| rect.remap(cam, p).unwrap()).collect();
+                        (gray, rect.remap_rgb(cam, &rgb).unwrap())
+                    })
+                    .collect();
+                (rect, images)
+            })
+        };
+        let (one, one_images) = run(1);
+        let (four, four_images) = run(4);
+        assert!(
+            one == four,
+            "the rectification differs between 1 and 4 threads"
+        );
+        for (cam, ((gray, color), (gray4, color4))) in
+            one_images.iter().zip(&four_images).enumerate()
+        {
+            assert!(
+                gray == gray4 && color == color4,
+                "camera {cam}: the remapped images differ between 1 and 4 threads"
+            );
+            // Every rectified pixel is valid at alpha 0, so every pixel is compared.
+            assert_eq!(one.table(cam).unwrap().valid_fraction(), 1.0);
+            for (c, plane) in gray.iter().enumerate() {
+                let same = color
+                    .pixels()
+                    .zip(plane.pixels())
+                    .filter(|(p, q)| p.0[c] == q.0[0])
+                    .count();
+                assert_eq!(same, 640 * 480, "camera {cam} channel {c}");
+            }
+            // Not a blank image: the noise comes through (mean near 127.5).
+            let mean =
+                gray[0].as_raw().iter().map(|&v| f64::from(v)).sum::<f64>() / (640.0 * 480.0);
+            assert!((mean - 127.5).abs() < 5.0, "camera {cam}: mean {mean}");
         }
     }
 }
