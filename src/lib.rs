@@ -3,7 +3,8 @@
 //! Modules follow the pipeline in data-flow order (see `PRODUCT.md`):
 //! [`geometry`] (SO(3)/SE(3), frame-named poses), [`rig`] (camera model, calibration and rig
 //! files), [`io`] (EuRoC, TUM, PLY readers and writers), [`sim`] (the seeded synthetic reef dive
-//! with exact ground truth) and [`cli`] (one file per subcommand).
+//! with exact ground truth), [`enhance`] (underwater image enhancement and image metrics) and
+//! [`cli`] (one file per subcommand).
 //!
 //! Conventions: camera frame x right, y down, z forward; world frame z up; metres, radians,
 //! seconds; timestamps are integer nanoseconds (`i64`); quaternions are Hamilton; a pose is
@@ -11,6 +12,7 @@
 //! pixel centres are at integer coordinates (OpenCV's convention).
 
 pub mod cli;
+pub mod enhance;
 pub mod eval;
 pub mod geometry;
 pub mod imu;

@@ -1,0 +1,28 @@
+//! Enhancement and image-metric benchmarks at 640x480 on a rendered reef image
+//! (`sim::pair::ideal_pair`'s left view).
+//!
+//! `cargo bench --bench enhance`
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use reefmap::enhance::{ClaheParams, clahe_gray, psnr, ssim};
+use reefmap::sim::pair::ideal_pair;
+
+fn enhance(c: &mut Criterion) {
+    let pair = ideal_pair(640, 480, 580.0, 0.1, 1.6, 7);
+    let mut group = c.benchmark_group("enhance");
+    group.sample_size(30);
+    group.bench_function("clahe/gray/640x480", |b| {
+        b.iter(|| clahe_gray(&pair.left, &ClaheParams::default()))
+    });
+    let (a, b2) = (
+        image::DynamicImage::ImageLuma8(pair.left.clone()),
+        image::DynamicImage::ImageLuma8(pair.right.clone()),
+    );
+    group.bench_function("psnr/gray/640x480", |b| b.iter(|| psnr(&a, &b2)));
+    group.sample_size(10);
+    group.bench_function("ssim/gray/640x480", |b| b.iter(|| ssim(&a, &b2)));
+    group.finish();
+}
+
+criterion_group!(benches, enhance);
+criterion_main!(benches);

@@ -1,0 +1,21 @@
+//! Underwater image enhancement and the image metrics that score it (issue 14, in progress).
+//!
+//! The monocular path of the underwater-SLAM literature enhances every frame before tracking;
+//! researchers compare the methods by full-reference metrics against reference images and by
+//! what they do to feature matching. This module holds one file per method family, each with
+//! its own parameters struct (`Default` = the papers' values), 8-bit in and out:
+//!
+//! - [`clahe`]: contrast-limited adaptive histogram equalisation as OpenCV's
+//!   `createCLAHE(clipLimit, tileGridSize)->apply` computes it (gray images so far);
+//! - [`metrics`]: PSNR and SSIM as scikit-image computes them.
+//!
+//! Still to come (issue 14): CLAHE on L of Lab for colour, median and adaptive median, dark
+//! channel prior and its underwater variant with guided filtering, white balances, histogram
+//! equalisation variants, hue-gain correction, the sediment pipeline, mean gradient, UCIQE,
+//! UIQM, `reefmap enhance` and `process --enhance`.
+
+pub mod clahe;
+pub mod metrics;
+
+pub use clahe::{ClaheParams, clahe_gray};
+pub use metrics::{MetricsError, psnr, ssim};
