@@ -4,7 +4,10 @@
 //! `cargo bench --bench enhance`
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use reefmap::enhance::{ClaheParams, clahe_gray, psnr, ssim};
+use reefmap::enhance::{
+    AdaptiveMedianParams, ClaheParams, MedianParams, adaptive_median, clahe_gray, median, psnr,
+    ssim,
+};
 use reefmap::sim::pair::ideal_pair;
 
 fn enhance(c: &mut Criterion) {
@@ -13,6 +16,15 @@ fn enhance(c: &mut Criterion) {
     group.sample_size(30);
     group.bench_function("clahe/gray/640x480", |b| {
         b.iter(|| clahe_gray(&pair.left, &ClaheParams::default()))
+    });
+    let gray = image::DynamicImage::ImageLuma8(pair.left.clone());
+    for ksize in [3, 5] {
+        group.bench_function(format!("median{ksize}/gray/640x480"), |b| {
+            b.iter(|| median(&gray, &MedianParams { ksize }))
+        });
+    }
+    group.bench_function("adaptive_median/gray/640x480", |b| {
+        b.iter(|| adaptive_median(&gray, &AdaptiveMedianParams::default()))
     });
     let (a, b2) = (
         image::DynamicImage::ImageLuma8(pair.left.clone()),

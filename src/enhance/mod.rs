@@ -7,15 +7,19 @@
 //!
 //! - [`clahe`]: contrast-limited adaptive histogram equalisation as OpenCV's
 //!   `createCLAHE(clipLimit, tileGridSize)->apply` computes it (gray images so far);
+//! - [`median`]: the square median (`medianBlur`) and the adaptive median filter;
 //! - [`metrics`]: PSNR and SSIM as scikit-image computes them.
 //!
-//! Still to come (issue 14): CLAHE on L of Lab for colour, median and adaptive median, dark
+//! Still to come (issue 14): CLAHE on L of Lab for colour, the sediment pipeline's improved
+//! adaptive median, dark
 //! channel prior and its underwater variant with guided filtering, white balances, histogram
-//! equalisation variants, hue-gain correction, the sediment pipeline, mean gradient, UCIQE,
+//! equalisation variants, hue-gain correction, the sediment classifier, mean gradient, UCIQE,
 //! UIQM, `reefmap enhance` and `process --enhance`.
 
 pub mod clahe;
+pub mod median;
 pub mod metrics;
 
 pub use clahe::{ClaheParams, clahe_gray};
+pub use median::{AdaptiveMedianParams, MedianError, MedianParams, adaptive_median, median};
 pub use metrics::{MetricsError, psnr, ssim};
