@@ -186,7 +186,7 @@ pub fn clahe_gray(img: &GrayImage, params: &ClaheParams) -> GrayImage {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A fixed test image (no RNG): smooth shading and a pseudo-random texture.
