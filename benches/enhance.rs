@@ -5,8 +5,8 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use reefmap::enhance::{
-    AdaptiveMedianParams, ClaheParams, MedianParams, adaptive_median, clahe_gray, median, psnr,
-    ssim,
+    AdaptiveMedianParams, ClaheParams, DcpParams, MedianParams, adaptive_median, clahe_gray,
+    dehaze, median, psnr, ssim,
 };
 use reefmap::sim::pair::ideal_pair;
 
@@ -26,6 +26,18 @@ fn enhance(c: &mut Criterion) {
     group.bench_function("adaptive_median/gray/640x480", |b| {
         b.iter(|| adaptive_median(&gray, &AdaptiveMedianParams::default()))
     });
+    // A colour frame: the rendered gray view tinted blue-green.
+    let rgb = image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(640, 480, |x, y| {
+        let v = pair.left.get_pixel(x, y).0[0];
+        image::Rgb([v / 3, v / 2 + 60, v / 2 + 90])
+    }));
+    for (name, img) in [("gray", &gray), ("rgb", &rgb)] {
+        for (method, underwater) in [("dcp", false), ("udcp", true)] {
+            group.bench_function(format!("{method}/{name}/640x480"), |b| {
+                b.iter(|| dehaze(img, &DcpParams::default(), underwater))
+            });
+        }
+    }
     let (a, b2) = (
         image::DynamicImage::ImageLuma8(pair.left.clone()),
         image::DynamicImage::ImageLuma8(pair.right.clone()),

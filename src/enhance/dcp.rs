@@ -1,0 +1,323 @@
+//! Dark channel prior dehazing (He, Sun & Tang, CVPR 2009 / TPAMI 2011) with the transmission
+//! refined by the guided filter (He, Sun & Tang, TPAMI 2013), and its underwater variant UDCP
+//! (Drews, do Nascimento, Moraes, Botelho & Campos, ICCV workshops 2013), whose dark channel
+//! leaves out red (absorbed first under water).
+//!
+//! With intensities in [0, 1], the image model is `I = J t + A (1 - t)`. Here:
+//! 1. the dark channel `D(x) = min over the patch around x of min over the channels of I`
+//!    (a 15x15 patch; channels: all for DCP, green and blue for UDCP, the one for gray);
+//! 2. the atmospheric (veiling) light `A`: among the brightest 0.1 % of `D` (at least one
+//!    pixel), the colour of the pixel whose channels (those of step 1) sum highest;
+//! 3. the transmission `t = 1 - omega * dark channel of I / A` (omega 0.95: a little haze
+//!    kept, for depth perception);
+//! 4. `t` refined by the guided filter with the image's gray level as the guide (radius 40 px,
+//!    epsilon 1e-3; windows clipped at the border, as the box filter of He's code);
+//! 5. `J = (I - A) / max(t, t0) + A` for every channel, t0 = 0.1, rounded and clamped.
+//!
+//! The minimum filters are separable (a square's minimum is the minimum of its rows' minima);
+//! the box filters are running sums over an integral image (O(1) per pixel), in `f64`.
+
+use image::{DynamicImage, GrayImage, RgbImage};
+use rayon::prelude::*;
+
+/// DCP / UDCP parameters (the papers' values as defaults).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DcpParams {
+    /// Side of the dark channel's patch (odd).
+    pub patch: u32,
+    /// Fraction of the haze removed.
+    pub omega: f64,
+    /// Lower bound of the transmission in the recovery.
+    pub t0: f64,
+    /// Fraction of the dark channel's brightest pixels the veiling light is chosen among.
+    pub bright_fraction: f64,
+    /// The guided filter's window radius (px; 0: no refinement) and regularisation.
+    pub guided_radius: u32,
+    pub guided_eps: f64,
+}
+
+impl Default for DcpParams {
+    fn default() -> Self {
+        Self {
+            patch: 15,
+            omega: 0.95,
+            t0: 0.1,
+            bright_fraction: 0.001,
+            guided_radius: 40,
+            guided_eps: 1e-3,
+        }
+    }
+}
+
+/// The minimum over the `(2r + 1)²` square around each pixel (clipped at the borders).
+pub fn min_filter(px: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
+    let mut rows = vec![0.0; w * h];
+    rows.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, out)| {
+            let line = &px[y * w..(y + 1) * w];
+            for (x, o) in out.iter_mut().enumerate() {
+                let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
+                *o = line[a..=b].iter().copied().fold(f64::INFINITY, f64::min);
+            }
+        });
+    let mut out = vec![0.0; w * h];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, o)| {
+        let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
+        o.copy_from_slice(&rows[a * w..(a + 1) * w]);
+        for yy in a + 1..=b {
+            for (v, &u) in o.iter_mut().zip(&rows[yy * w..(yy + 1) * w]) {
+                *v = v.min(u);
+            }
+        }
+    });
+    out
+}
+
+/// The mean over the `(2r + 1)²` square around each pixel, clipped at the borders.
+pub fn box_mean(px: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
+    // Integral image with a zero row and column in front.
+    let mut s = vec![0.0; (w + 1) * (h + 1)];
+    for y in 0..h {
+        let mut row = 0.0;
+        for x in 0..w {
+            row += px[y * w + x];
+            s[(y + 1) * (w + 1) + x + 1] = s[y * (w + 1) + x + 1] + row;
+        }
+    }
+    let mut out = vec![0.0; w * h];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, o)| {
+        let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1) + 1);
+        for (x, v) in o.iter_mut().enumerate() {
+            let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1) + 1);
+            let sum = s[y1 * (w + 1) + x1] - s[y0 * (w + 1) + x1] - s[y1 * (w + 1) + x0]
+                + s[y0 * (w + 1) + x0];
+            *v = sum / ((y1 - y0) * (x1 - x0)) as f64;
+        }
+    });
+    out
+}
+
+/// He's guided filter of `p` with the gray guide `guide` (both `w x h`, values in [0, 1]).
+pub fn guided_filter(guide: &[f64], p: &[f64], w: usize, h: usize, r: usize, eps: f64) -> Vec<f64> {
+    let mean = |v: &[f64]| box_mean(v, w, h, r);
+    let prod = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).collect::<Vec<_>>();
+    let (mi, mp) = (mean(guide), mean(p));
+    let (mii, mip) = (mean(&prod(guide, guide)), mean(&prod(guide, p)));
+    let a: Vec<f64> = (0..w * h)
+        .map(|k| (mip[k] - mi[k] * mp[k]) / (mii[k] - mi[k] * mi[k] + eps))
+        .collect();
+    let b: Vec<f64> = (0..w * h).map(|k| mp[k] - a[k] * mi[k]).collect();
+    let (ma, mb) = (mean(&a), mean(&b));
+    (0..w * h).map(|k| ma[k] * guide[k] + mb[k]).collect()
+}
+
+/// Dehaze `img` by the dark channel prior; `underwater` leaves red out of the dark channel
+/// (UDCP). Gray images use their one channel.
+pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> DynamicImage {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    if w == 0 || h == 0 {
+        return img.clone();
+    }
+    let colour = img.color().has_color();
+    let channels: Vec<Vec<f64>> = if colour {
+        let rgb = img.to_rgb8();
+        (0..3)
+            .map(|c| rgb.pixels().map(|p| f64::from(p.0[c]) / 255.0).collect())
+            .collect()
+    } else {
+        vec![
+            img.to_luma8()
+                .iter()
+                .map(|&v| f64::from(v) / 255.0)
+                .collect(),
+        ]
+    };
+    // The channels the dark channel looks at.
+    let used: Vec<usize> = match (colour, underwater) {
+        (false, _) => vec![0],
+        (true, false) => vec![0, 1, 2],
+        (true, true) => vec![1, 2],
+    };
+    let r = params.patch as usize / 2;
+    let pixel_min = |scale: &dyn Fn(usize) -> f64| -> Vec<f64> {
+        (0..w * h)
+            .map(|k| {
+                used.iter()
+                    .map(|&c| channels[c][k] / scale(c))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect()
+    };
+    let dark = min_filter(&pixel_min(&|_| 1.0), w, h, r);
+    // The veiling light: the brightest (in the used channels) of the dark channel's top pixels.
+    let count = ((params.bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
+    let mut order: Vec<usize> = (0..w * h).collect();
+    order.select_nth_unstable_by(count - 1, |&a, &b| dark[b].total_cmp(&dark[a]));
+    let brightest = order[..count]
+        .iter()
+        .copied()
+        .max_by(|&a, &b| {
+            let sum = |k: usize| used.iter().map(|&c| channels[c][k]).sum::<f64>();
+            sum(a).total_cmp(&sum(b))
+        })
+        .unwrap_or(0);
+    let veil: Vec<f64> = channels.iter().map(|ch| ch[brightest].max(1e-3)).collect();
+    let normalised_dark = min_filter(&pixel_min(&|c| veil[c]), w, h, r);
+    let raw_t: Vec<f64> = normalised_dark
+        .iter()
+        .map(|d| 1.0 - params.omega * d)
+        .collect();
+    let t = if params.guided_radius > 0 {
+        let guide: Vec<f64> = if colour {
+            (0..w * h)
+                .map(|k| 0.299 * channels[0][k] + 0.587 * channels[1][k] + 0.114 * channels[2][k])
+                .collect()
+        } else {
+            channels[0].clone()
+        };
+        guided_filter(
+            &guide,
+            &raw_t,
+            w,
+            h,
+            params.guided_radius as usize,
+            params.guided_eps,
+        )
+    } else {
+        raw_t
+    };
+    let recover = |c: usize, k: usize| -> u8 {
+        let j = (channels[c][k] - veil[c]) / t[k].max(params.t0) + veil[c];
+        (j * 255.0).round().clamp(0.0, 255.0) as u8
+    };
+    if colour {
+        let out: Vec<u8> = (0..w * h)
+            .flat_map(|k| [recover(0, k), recover(1, k), recover(2, k)])
+            .collect();
+        RgbImage::from_raw(w as u32, h as u32, out).map_or_else(|| img.clone(), Into::into)
+    } else {
+        let out: Vec<u8> = (0..w * h).map(|k| recover(0, k)).collect();
+        GrayImage::from_raw(w as u32, h as u32, out).map_or_else(|| img.clone(), Into::into)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plane(w: usize, h: usize) -> Vec<f64> {
+        (0..w * h)
+            .map(|k| ((k * 2_654_435_761) % 1000) as f64 / 1000.0)
+            .collect()
+    }
+
+    #[test]
+    fn min_and_box_filters_equal_their_definitions() {
+        let (w, h) = (23, 17);
+        let p = plane(w, h);
+        for r in [0, 1, 3, 12] {
+            let (fast_min, fast_mean) = (min_filter(&p, w, h, r), box_mean(&p, w, h, r));
+            for y in 0..h {
+                for x in 0..w {
+                    let (mut m, mut s, mut n) = (f64::INFINITY, 0.0, 0);
+                    for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+                        for xx in x.saturating_sub(r)..=(x + r).min(w - 1) {
+                            m = m.min(p[yy * w + xx]);
+                            s += p[yy * w + xx];
+                            n += 1;
+                        }
+                    }
+                    assert_eq!(fast_min[y * w + x], m, "r {r} ({x}, {y})");
+                    assert!((fast_mean[y * w + x] - s / n as f64).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    /// The guided filter of an image by itself with a tiny epsilon keeps it (it is locally
+    /// linear in its guide with slope 1); a constant input stays constant.
+    #[test]
+    fn guided_filter_keeps_its_guide_and_constants() {
+        let (w, h) = (30, 20);
+        let g = plane(w, h);
+        let q = guided_filter(&g, &g, w, h, 4, 1e-9);
+        assert!(g.iter().zip(&q).all(|(a, b)| (a - b).abs() < 1e-5));
+        let c = vec![0.3; w * h];
+        let q = guided_filter(&g, &c, w, h, 4, 1e-3);
+        assert!(q.iter().all(|v| (v - 0.3).abs() < 1e-12));
+    }
+
+    /// A scene `J` behind a known haze: uniform transmission 0.6 and veiling light
+    /// (0.2, 0.6, 0.8) (blue-green water). The scene has dark pixels in every patch, borders
+    /// included (so the prior holds), and a patch of open water (the veil alone). The recovery finds the veil and undoes the
+    /// haze to within a few levels on the scene.
+    #[test]
+    fn dcp_undoes_a_known_haze() {
+        // Sides of 4k + 1, so the border rows and columns hold dark pixels too.
+        let (w, h) = (65, 49);
+        let veil = [0.2, 0.6, 0.8];
+        let t = 0.6;
+        let scene = |x: usize, y: usize, c: usize| -> f64 {
+            // A dark pixel every 4 px in each direction, texture elsewhere.
+            if x.is_multiple_of(4) && y.is_multiple_of(4) {
+                0.0
+            } else {
+                0.3 + 0.4 * (((x * 7 + y * 3 + c * 11) % 10) as f64 / 10.0)
+            }
+        };
+        let hazy = RgbImage::from_fn(w as u32, h as u32, |x, y| {
+            let (x, y) = (x as usize, y as usize);
+            image::Rgb(std::array::from_fn(|c| {
+                // The top-left 16x16 is the open water: pure veil.
+                let i = if x < 16 && y < 16 {
+                    veil[c]
+                } else {
+                    scene(x, y, c) * t + veil[c] * (1.0 - t)
+                };
+                (i * 255.0).round() as u8
+            }))
+        });
+        let params = DcpParams {
+            omega: 1.0,
+            guided_radius: 0,
+            patch: 5,
+            ..DcpParams::default()
+        };
+        let out = dehaze(&DynamicImage::ImageRgb8(hazy), &params, false).to_rgb8();
+        let mut worst = 0.0_f64;
+        for y in 20..h - 4 {
+            for x in 20..w - 4 {
+                for c in 0..3 {
+                    let expected = scene(x, y, c) * 255.0;
+                    worst = worst
+                        .max((f64::from(out.get_pixel(x as u32, y as u32).0[c]) - expected).abs());
+                }
+            }
+        }
+        assert!(worst <= 3.0, "worst {worst} levels off");
+    }
+
+    #[test]
+    fn outputs_keep_size_and_type() {
+        let gray = DynamicImage::ImageLuma8(GrayImage::from_fn(33, 21, |x, y| {
+            image::Luma([(x * 5 + y) as u8])
+        }));
+        let out = dehaze(&gray, &DcpParams::default(), false);
+        assert_eq!(
+            (out.width(), out.height(), out.color()),
+            (33, 21, image::ColorType::L8)
+        );
+        let rgb = DynamicImage::ImageRgb8(RgbImage::from_fn(33, 21, |x, y| {
+            image::Rgb([x as u8, (y * 9) as u8, 200])
+        }));
+        for underwater in [false, true] {
+            let out = dehaze(&rgb, &DcpParams::default(), underwater);
+            assert_eq!(
+                (out.width(), out.height(), out.color()),
+                (33, 21, image::ColorType::Rgb8)
+            );
+        }
+    }
+}
