@@ -14,8 +14,9 @@
 //!    epsilon 1e-3; windows clipped at the border, as the box filter of He's code);
 //! 5. `J = (I - A) / max(t, t0) + A` for every channel, t0 = 0.1, rounded and clamped.
 //!
-//! The minimum filters are separable (a square's minimum is the minimum of its rows' minima);
-//! the box filters are running sums over an integral image (O(1) per pixel), in `f64`.
+//! The minimum filters are separable (a square's minimum is the minimum of its rows' minima;
+//! van Herk / Gil-Werman along the rows); the box filters are running sums (O(1) per pixel),
+//! in `f64`.
 
 use image::{DynamicImage, GrayImage, RgbImage};
 use rayon::prelude::*;
@@ -50,18 +51,50 @@ impl Default for DcpParams {
     }
 }
 
-/// The minimum over the `(2r + 1)²` square around each pixel (clipped at the borders).
+/// The minimum over `[i - r, i + r]` of `line` (clipped at the ends) for every `i`, by van
+/// Herk / Gil-Werman: three comparisons per value whatever `r`. The line, padded with `+inf`
+/// by `r` on either side, is cut into blocks of `k = 2r + 1`; within each block a running
+/// minimum from the left (`g`) and from the right (`h`); the window starting at padded index
+/// `j` spans at most two blocks, and its minimum is `min(h[j], g[j + k - 1])`.
+fn min_1d(line: &[f64], r: usize, g: &mut Vec<f64>, h: &mut Vec<f64>, out: &mut [f64]) {
+    let n = line.len();
+    let k = 2 * r + 1;
+    let len = (n + 2 * r).div_ceil(k) * k;
+    let at = |j: usize| {
+        if j >= r && j - r < n {
+            line[j - r]
+        } else {
+            f64::INFINITY
+        }
+    };
+    g.clear();
+    h.clear();
+    g.resize(len, f64::INFINITY);
+    h.resize(len, f64::INFINITY);
+    for b in (0..len).step_by(k) {
+        g[b] = at(b);
+        for j in b + 1..b + k {
+            g[j] = g[j - 1].min(at(j));
+        }
+        h[b + k - 1] = at(b + k - 1);
+        for j in (b..b + k - 1).rev() {
+            h[j] = h[j + 1].min(at(j));
+        }
+    }
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = h[i].min(g[i + k - 1]);
+    }
+}
+
+/// The minimum over the `(2r + 1)²` square around each pixel (clipped at the borders):
+/// rows, then columns (a square's minimum is the minimum of its rows' minima).
 pub fn min_filter(px: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
     let mut rows = vec![0.0; w * h];
-    rows.par_chunks_mut(w.max(1))
-        .enumerate()
-        .for_each(|(y, out)| {
-            let line = &px[y * w..(y + 1) * w];
-            for (x, o) in out.iter_mut().enumerate() {
-                let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
-                *o = line[a..=b].iter().copied().fold(f64::INFINITY, f64::min);
-            }
-        });
+    rows.par_chunks_mut(w.max(1)).enumerate().for_each_init(
+        || (Vec::new(), Vec::new()),
+        |(g, hh), (y, out)| min_1d(&px[y * w..(y + 1) * w], r, g, hh, out),
+    );
+    // Columns: each output row the element-wise minimum of its window's rows (vectorised).
     let mut out = vec![0.0; w * h];
     out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, o)| {
         let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
@@ -75,27 +108,48 @@ pub fn min_filter(px: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
     out
 }
 
-/// The mean over the `(2r + 1)²` square around each pixel, clipped at the borders.
+/// The mean over the `(2r + 1)²` square around each pixel, clipped at the borders: running
+/// sums, the columns' over the window's rows updated row by row, then each row's over the
+/// window's columns (O(1) per pixel).
 pub fn box_mean(px: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
-    // Integral image with a zero row and column in front.
-    let mut s = vec![0.0; (w + 1) * (h + 1)];
-    for y in 0..h {
-        let mut row = 0.0;
-        for x in 0..w {
-            row += px[y * w + x];
-            s[(y + 1) * (w + 1) + x + 1] = s[y * (w + 1) + x + 1] + row;
+    let mut out = vec![0.0; w * h];
+    let mut col = vec![0.0; w];
+    // Rows [0, r] (clipped) for the first output row.
+    for row in px.chunks_exact(w).take(r.min(h - 1) + 1) {
+        for (c, &v) in col.iter_mut().zip(row) {
+            *c += v;
         }
     }
-    let mut out = vec![0.0; w * h];
-    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, o)| {
-        let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1) + 1);
-        for (x, v) in o.iter_mut().enumerate() {
-            let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1) + 1);
-            let sum = s[y1 * (w + 1) + x1] - s[y0 * (w + 1) + x1] - s[y1 * (w + 1) + x0]
-                + s[y0 * (w + 1) + x0];
-            *v = sum / ((y1 - y0) * (x1 - x0)) as f64;
+    for y in 0..h {
+        if y > 0 {
+            if y + r < h {
+                for (c, &v) in col.iter_mut().zip(&px[(y + r) * w..(y + r + 1) * w]) {
+                    *c += v;
+                }
+            }
+            if y > r {
+                let gone = y - r - 1;
+                for (c, &v) in col.iter_mut().zip(&px[gone * w..(gone + 1) * w]) {
+                    *c -= v;
+                }
+            }
         }
-    });
+        let rows_in = ((y + r).min(h - 1) + 1 - y.saturating_sub(r)) as f64;
+        let o = &mut out[y * w..(y + 1) * w];
+        let mut s: f64 = col[..=r.min(w - 1)].iter().sum();
+        for x in 0..w {
+            if x > 0 {
+                if x + r < w {
+                    s += col[x + r];
+                }
+                if x > r {
+                    s -= col[x - r - 1];
+                }
+            }
+            let cols_in = ((x + r).min(w - 1) + 1 - x.saturating_sub(r)) as f64;
+            o[x] = s / (rows_in * cols_in);
+        }
+    }
     out
 }
 
