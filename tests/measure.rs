@@ -18,11 +18,14 @@ fn pick(centre: &Value, dx: f64, to_truth: &reefmap::eval::align::Similarity) ->
     format!("{},{},{}", p.x, p.y, p.z)
 }
 
-/// A measured end (map frame) in the truth's frame.
+/// A measured end's `x`, `y`, `z` (the map's frame).
+fn xyz(e: &Value) -> Vector3<f64> {
+    Vector3::from_fn(|i, _| e[["x", "y", "z"][i]].as_f64().unwrap())
+}
+
+/// A measured end in the truth's frame.
 fn end_in_truth(e: &Value, to_truth: &reefmap::eval::align::Similarity) -> Vector3<f64> {
-    to_truth.apply(&Vector3::from_fn(|i, _| {
-        e[["x", "y", "z"][i]].as_f64().unwrap()
-    }))
+    to_truth.apply(&xyz(e))
 }
 
 fn assert_bad_input(args: &[&str], names: &str) {
@@ -125,7 +128,6 @@ fn issue6_markers_a_known_distance_apart_are_measured_to_a_centimetre() {
     let n = measure("nearest");
     assert_eq!(n["snap"], "nearest");
     let nearest_error_mm = (n["distance_m"].as_f64().unwrap() - truth) * 1e3;
-    let xyz = |e: &Value| Vector3::from_fn(|i, _| e[["x", "y", "z"][i]].as_f64().unwrap());
     for end in ["a", "b"] {
         let e = &n[end];
         assert_eq!(e["points"], 1, "{e}");

@@ -18,6 +18,8 @@
 use image::GrayImage;
 use rayon::prelude::*;
 
+use super::round_to_level;
+
 /// CLAHE's parameters: OpenCV's defaults are 40 and 8x8; the underwater papers use a clip of
 /// 2 (the default here).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -38,15 +40,6 @@ impl Default for ClaheParams {
             tiles_y: 8,
         }
     }
-}
-
-/// `x` in `[0, 255]` rounded to the nearest level, ties to even (`cvRound`): adding and taking
-/// away 1.5 * 2^23 leaves an `f32` in `[0, 2^22)` rounded to an integer in the default rounding
-/// mode, inline (`f32::round_ties_even` is a library call on baseline x86-64).
-#[inline]
-fn round_to_level(x: f32) -> u8 {
-    const MAGIC: f32 = 12_582_912.0;
-    ((x.clamp(0.0, 255.0) + MAGIC) - MAGIC) as u8
 }
 
 /// `BORDER_REFLECT_101` index into `0..n` (`n > 1`): `c b | a b c | b a`.
@@ -303,18 +296,6 @@ pub(crate) mod tests {
                 .install(|| clahe_gray(&input, &ClaheParams::default()))
         };
         assert_eq!(run(1), run(4));
-    }
-
-    #[test]
-    fn rounding_is_to_even() {
-        for k in 0..=510 {
-            let x = k as f32 * 0.5;
-            assert_eq!(round_to_level(x), x.round_ties_even() as u8, "{x}");
-        }
-        assert_eq!(round_to_level(254.7), 255);
-        assert_eq!(round_to_level(300.0), 255);
-        assert_eq!(round_to_level(-3.0), 0);
-        assert_eq!(round_to_level(2.4999), 2);
     }
 
     #[test]

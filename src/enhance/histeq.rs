@@ -15,6 +15,8 @@
 
 use image::{DynamicImage, GrayImage, RgbImage};
 
+use super::round_to_level;
+
 /// Which histogram equalisation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -44,7 +46,7 @@ pub fn equalize_lut(values: impl Iterator<Item = u8>) -> [u8; 256] {
     let mut sum = 0usize;
     for i in i0 + 1..256 {
         sum += hist[i];
-        lut[i] = (sum as f32 * scale).round_ties_even().clamp(0.0, 255.0) as u8;
+        lut[i] = round_to_level(sum as f32 * scale);
     }
     lut
 }

@@ -13,9 +13,9 @@
 //! - [`median`]: the square median (`medianBlur`) and the adaptive median filter;
 //! - [`metrics`]: PSNR and SSIM as scikit-image computes them.
 //!
-//! Still to come (issue 14): CLAHE on L of Lab for colour, hue-gain correction, the sediment classifier and
-//! the improved adaptive median, mean gradient, UCIQE, UIQM, `reefmap enhance`, `process
-//! --enhance` and the feature-matching study.
+//! Still to come (issue 14): CLAHE on L of Lab for colour, hue-gain correction, the sediment
+//! classifier and the improved adaptive median, mean gradient, UCIQE, UIQM, `reefmap enhance`,
+//! `process --enhance` and the feature-matching study.
 
 pub mod balance;
 pub mod clahe;
@@ -30,3 +30,30 @@ pub use dcp::{DcpParams, dehaze};
 pub use histeq::{HistEq, hist_eq};
 pub use median::{AdaptiveMedianParams, MedianError, MedianParams, adaptive_median, median};
 pub use metrics::{MetricsError, psnr, ssim};
+
+/// `x` in `[0, 255]` rounded to the nearest level, ties to even (`cvRound`, as OpenCV's
+/// look-up tables round), clamped: adding and taking away 1.5 * 2^23 leaves an `f32` in
+/// `[0, 2^22)` rounded to an integer in the default rounding mode, inline
+/// (`f32::round_ties_even` is a library call on baseline x86-64).
+#[inline]
+pub(crate) fn round_to_level(x: f32) -> u8 {
+    const MAGIC: f32 = 12_582_912.0;
+    ((x.clamp(0.0, 255.0) + MAGIC) - MAGIC) as u8
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rounding_is_to_even() {
+        for k in 0..=510 {
+            let x = k as f32 * 0.5;
+            assert_eq!(round_to_level(x), x.round_ties_even() as u8, "{x}");
+        }
+        assert_eq!(round_to_level(254.7), 255);
+        assert_eq!(round_to_level(300.0), 255);
+        assert_eq!(round_to_level(-3.0), 0);
+        assert_eq!(round_to_level(2.4999), 2);
+    }
+}

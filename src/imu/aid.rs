@@ -228,19 +228,18 @@ impl InertialAid {
                 let mut best: Option<(f64, Vector3<f64>)> = None;
                 let mut w0 = tau;
                 while w0 <= tau + search_ns {
-                    let within: Vec<Vector3<f64>> = h
-                        .iter()
-                        .filter(|(t, _)| *t >= w0 && *t <= w0 + window_ns)
-                        .map(|(_, v)| *v)
-                        .collect();
+                    // `h` is in time order: the window is a slice of it.
+                    let from = h.partition_point(|(t, _)| *t < w0);
+                    let to = h.partition_point(|(t, _)| *t <= w0 + window_ns);
+                    let within = &h[from..to];
                     if within.len() < 2 {
                         break;
                     }
                     let n = within.len() as f64;
-                    let mean = within.iter().sum::<Vector3<f64>>() / n;
+                    let mean = within.iter().map(|(_, v)| v).sum::<Vector3<f64>>() / n;
                     let rms = (within
                         .iter()
-                        .map(|v| (v - mean).norm_squared())
+                        .map(|(_, v)| (v - mean).norm_squared())
                         .sum::<f64>()
                         / n)
                         .sqrt();
@@ -343,6 +342,13 @@ mod tests {
         let world_from_body =
             |t: f64| UnitQuaternion::from_euler_angles(0.1 + 0.4 * t, -0.2 + 0.3 * t, 0.5 * t);
         let world_from_imu = |t: f64| world_from_body(t) * body_from_imu;
+        let aid_of = |samples: Vec<ImuSample>| {
+            InertialAid::new(
+                InertialData::Gyro(samples),
+                calib(ImuKind::GyroAccel, body_from_imu),
+                BiasParams::default(),
+            )
+        };
         let tilt_error = |start: &UnitQuaternion<f64>| {
             // Heading is free: compare the body's up vector.
             let up = |q: &UnitQuaternion<f64>| q.inverse() * Vector3::z();
@@ -350,15 +356,11 @@ mod tests {
         };
         // Turning at 0.7 rad/s inside the 0.5 s window: the gyro keeps the mean in the frame
         // of the start (without it the start would tilt by about 10 degrees).
-        let aid = InertialAid::new(
-            InertialData::Gyro(samples_of(
-                world_from_imu,
-                |_| Vector3::zeros(),
-                Vector3::zeros(),
-            )),
-            calib(ImuKind::GyroAccel, body_from_imu),
-            BiasParams::default(),
-        );
+        let aid = aid_of(samples_of(
+            world_from_imu,
+            |_| Vector3::zeros(),
+            Vector3::zeros(),
+        ));
         let start = aid
             .level_start(0, 500_000_000, 1_000_000_000)
             .expect("level");
@@ -372,11 +374,7 @@ mod tests {
                 Vector3::zeros()
             }
         };
-        let aid = InertialAid::new(
-            InertialData::Gyro(samples_of(world_from_imu, sway, Vector3::zeros())),
-            calib(ImuKind::GyroAccel, body_from_imu),
-            BiasParams::default(),
-        );
+        let aid = aid_of(samples_of(world_from_imu, sway, Vector3::zeros()));
         let swayed = aid
             .level_start(0, 500_000_000, 1_000_000_000)
             .expect("level");
@@ -388,11 +386,7 @@ mod tests {
         // A bias tilts the start by about |b| / g (0.9 degrees here): the odometry's levelling
         // cannot take it out either (see `StereoOdometry::correct_tilt`).
         let bias = Vector3::new(0.12, -0.09, 0.05);
-        let aid = InertialAid::new(
-            InertialData::Gyro(samples_of(world_from_imu, |_| Vector3::zeros(), bias)),
-            calib(ImuKind::GyroAccel, body_from_imu),
-            BiasParams::default(),
-        );
+        let aid = aid_of(samples_of(world_from_imu, |_| Vector3::zeros(), bias));
         let biased = aid
             .level_start(0, 500_000_000, 1_000_000_000)
             .expect("level");

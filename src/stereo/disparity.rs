@@ -1655,6 +1655,24 @@ pub(crate) mod tests {
         (reference, layouts)
     }
 
+    /// [`diff_row`] of row `y` for the full search's candidates, disparities -60 to 60 (one run
+    /// over the row, consecutive disparities): 121 rows of `w` costs.
+    fn full_search_costs(reference: &Plane, partners: &[PartnerPlane], y: usize) -> Vec<u16> {
+        let whole = [Run {
+            start: 0,
+            end: reference.w,
+            shift: -60,
+        }];
+        let all = Candidates {
+            hypotheses: &[&whole],
+            first: 0,
+            count: 121,
+        };
+        let mut costs = vec![0u16; all.len() * reference.w];
+        diff_row(reference, partners, y, &mut costs, all);
+        costs
+    }
+
     #[test]
     fn diff_row_equals_the_costs_by_definition() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
@@ -1683,18 +1701,7 @@ pub(crate) mod tests {
             let ratios: Vec<f32> = partners.iter().map(|p| p.ratio).collect();
             for y in [0, 1, 7, h / 2, h - 2, h - 1] {
                 // The full search's candidates: one run over the row, consecutive disparities.
-                let whole = [Run {
-                    start: 0,
-                    end: w,
-                    shift: -60,
-                }];
-                let all = Candidates {
-                    hypotheses: &[&whole],
-                    first: 0,
-                    count: 121,
-                };
-                let mut fast = vec![0u16; all.len() * w];
-                diff_row(&reference, partners, y, &mut fast, all);
+                let fast = full_search_costs(&reference, partners, y);
                 for (k, row) in fast.chunks_exact(w).enumerate() {
                     let d = k as i32 - 60;
                     let expected = slow(partners, y, &|_| d);
@@ -1732,18 +1739,7 @@ pub(crate) mod tests {
         partners[1].ratio = 1.3;
         let (mut off_by_one, mut n) = (0, 0);
         for y in 0..h {
-            let whole = [Run {
-                start: 0,
-                end: w,
-                shift: -60,
-            }];
-            let all = Candidates {
-                hypotheses: &[&whole],
-                first: 0,
-                count: 121,
-            };
-            let mut fast = vec![0u16; all.len() * w];
-            diff_row(&reference, &partners, y, &mut fast, all);
+            let fast = full_search_costs(&reference, &partners, y);
             for (k, row) in fast.chunks_exact(w).enumerate() {
                 let d = k as i32 - 60;
                 for (x, &c) in row.iter().enumerate() {
