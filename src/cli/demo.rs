@@ -50,6 +50,7 @@ impl Args {
             calib: None,
             mode: None,
             max_disp: None,
+            enhance: crate::enhance::Method::None,
             no_imu: false,
             gt: None,
             // The table below replaces process's own lines.

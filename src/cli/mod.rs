@@ -5,6 +5,7 @@
 //! with [`bad_input`]; everything else is an internal failure.
 
 pub mod demo;
+pub mod enhance;
 pub mod eval;
 pub mod inspect;
 pub mod measure;
@@ -42,6 +43,9 @@ pub enum Command {
     Inspect(inspect::Args),
     /// ATE and RPE of a trajectory against ground truth (TUM, EuRoC csv or KITTI), as evo.
     Eval(eval::Args),
+    /// Enhance an image, a folder or a recording's images; score them (UCIQE, UIQM, and PSNR
+    /// and SSIM against references).
+    Enhance(enhance::Args),
     /// A mesh or point cloud from a saved octree (`map.octree`) at a chosen level.
     Mesh(mesh::Args),
     /// The distance between two picked points of a cloud, each refined to a marker's centre.
@@ -98,6 +102,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Process(args) => args.run(),
         Command::Demo(args) => args.run(),
         Command::Eval(args) => args.run(),
+        Command::Enhance(args) => args.run(),
         Command::Mesh(args) => args.run(),
         Command::Measure(args) => args.run(),
     }

@@ -1,4 +1,5 @@
-//! `reefmap process INPUT --out DIR [--calib FILE] [--mode trinocular|stereo] [--gt FILE]`:
+//! `reefmap process INPUT --out DIR [--calib FILE] [--mode trinocular|stereo] [--enhance METHOD]
+//! [--gt FILE]`:
 //! the main job on an EuRoC/ASL folder (a simulated dive or a real recording): stereo or
 //! trinocular visual odometry, written as `trajectory.tum` (body frame), `trajectory_cam0.tum`,
 //! `frames.csv` (per-frame status) and `summary.json`.
@@ -12,6 +13,7 @@ use nalgebra::Isometry3;
 use serde::Serialize;
 
 use super::{bad_argument, bad_input};
+use crate::enhance::{EnhanceParams, Method};
 use crate::imu::{BiasParams, InertialAid, InertialData};
 use crate::io::euroc::{EurocRecording, ReadOptions, read_euroc};
 use crate::io::ply::{read_mesh_ply, write_cloud_ply};
@@ -57,6 +59,10 @@ pub struct Args {
     /// for surfaces 1 m from the reference camera (`f b / 1 m`, at least 63, at most 255).
     #[arg(long)]
     pub max_disp: Option<u32>,
+    /// Enhance every camera's images with this method before rectification (the time is
+    /// `stage_ms.enhance`); colour images are enhanced in colour, then turned gray.
+    #[arg(long, value_enum, default_value_t = Method::None)]
+    pub enhance: Method,
     /// Vision only: no gyro, accelerometer or orientation sensor (the baseline).
     #[arg(long)]
     pub no_imu: bool,
@@ -78,6 +84,8 @@ struct Summary {
     wall_s: f64,
     fps: f64,
     mode: Mode,
+    /// The enhancement every image went through (`none`: the images as recorded).
+    enhance: Method,
     keyframes: usize,
     tracking_lost_frames: usize,
     /// Which inertial sensor aided the run: `gyro_accel`, `orientation` or `none`.
@@ -114,6 +122,8 @@ struct Summary {
 /// Stage times (ms): the odometry's, and the map's.
 #[derive(Debug, Serialize)]
 struct ProcessMs {
+    /// Enhancing the images (`--enhance`), on the loader's thread.
+    enhance: f64,
     #[serde(flatten)]
     odometry: StageMs,
     map: f64,
@@ -226,29 +236,45 @@ impl Args {
         // alternate frames kept the 2 cores busier but gave no more frames per second.)
         type Rays = Vec<(nalgebra::Vector3<f64>, Vec<nalgebra::Vector3<f64>>)>;
         let (frames, cameras) = (&frames, &cameras);
-        let (octree, rays, mut map_ms) =
-            std::thread::scope(|scope| -> anyhow::Result<(Octree, Rays, f64)> {
+        let (octree, rays, mut map_ms, enhance_ms) =
+            std::thread::scope(|scope| -> anyhow::Result<(Octree, Rays, f64, f64)> {
                 let (frame_tx, frame_rx) = std::sync::mpsc::sync_channel(2);
                 let (map_tx, map_rx) =
                     std::sync::mpsc::sync_channel::<(Vec<MapPoint>, nalgebra::Vector3<f64>)>(2);
                 let (image_tx, image_rx) = std::sync::mpsc::sync_channel(2);
+                let method = self.enhance;
                 let loader = scope.spawn(move || {
+                    let params = EnhanceParams::default();
+                    let mut enhance_ms = 0.0;
                     for f in frames {
                         let loaded =
                             f.load()
                                 .map_err(|e| bad_input(&e.path, &e.kind))
-                                .map(|frame| {
-                                    let images: Vec<image::GrayImage> = cameras
+                                .and_then(|frame| {
+                                    let t = Instant::now();
+                                    let images = cameras
                                         .iter()
-                                        .map(|&i| frame.images[i].to_luma8())
-                                        .collect();
-                                    (f.t_ns, images)
+                                        .map(|&i| match method {
+                                            Method::None => Ok(frame.images[i].to_luma8()),
+                                            m => crate::enhance::enhance(
+                                                &frame.images[i],
+                                                m,
+                                                &params,
+                                            )
+                                            .map(|e| e.to_luma8()),
+                                        })
+                                        .collect::<Result<Vec<image::GrayImage>, _>>()?;
+                                    if method != Method::None {
+                                        enhance_ms += t.elapsed().as_secs_f64() * 1e3;
+                                    }
+                                    Ok((f.t_ns, images))
                                 });
                         let failed = loaded.is_err();
                         if image_tx.send(loaded).is_err() || failed {
                             break;
                         }
                     }
+                    enhance_ms
                 });
                 let front = vo.front_end();
                 let front_end = scope.spawn(move || {
@@ -339,15 +365,16 @@ impl Args {
                     }
                 }
                 drop(map_tx);
-                loader
+                let enhance_ms = loader
                     .join()
                     .map_err(|_| anyhow::anyhow!("the frame loader panicked"))?;
                 front_end
                     .join()
                     .map_err(|_| anyhow::anyhow!("the front end panicked"))?;
-                mapper
+                let (octree, rays, map_ms) = mapper
                     .join()
-                    .map_err(|_| anyhow::anyhow!("the map thread panicked"))
+                    .map_err(|_| anyhow::anyhow!("the map thread panicked"))?;
+                Ok((octree, rays, map_ms, enhance_ms))
             })?;
         let mut octree = octree;
         bar.finish_and_clear();
@@ -443,6 +470,7 @@ impl Args {
             wall_s,
             fps: n as f64 / wall_s.max(1e-9),
             mode,
+            enhance: self.enhance,
             keyframes: vo.keyframes,
             tracking_lost_frames: vo.statuses.iter().filter(|s| s.lost).count(),
             inertial,
@@ -454,6 +482,7 @@ impl Args {
             mesh_triangles: mesh.triangles.len(),
             peak_rss_mb: peak_rss_mb(),
             stage_ms: ProcessMs {
+                enhance: enhance_ms,
                 odometry: vo.stage_ms,
                 map: map_ms,
                 mesh: mesh_ms,

@@ -6,7 +6,12 @@
 //!   `gain_c = 255 / max_c`;
 //! - percentile white patch: the same with each channel's 99th percentile (nearest rank: the
 //!   smallest value with at least 99 % of the channel at or below it) instead of its maximum,
-//!   robust to a few specular or saturated pixels.
+//!   robust to a few specular or saturated pixels;
+//! - hue / channel-gain correction (the channel equalisation of Iqbal, Salam, Osman & Talib's
+//!   unsupervised colour correction, 2007, the hue-correction study's "gain" step): the channel
+//!   with the highest mean is the reference and the others are raised to it,
+//!   `gain_c = max(m_r, m_g, m_b) / m_c`, so the cast goes without darkening the image as gray
+//!   world does (under water red is weakest and gains most).
 //!
 //! A channel that is zero everywhere keeps a gain of 1. Gray images pass through unchanged
 //! (one channel is its own balance).
@@ -21,6 +26,8 @@ pub enum Balance {
     WhitePatch,
     /// Percentile white patch, the percentile in (0, 100].
     WhitePatchPercentile(f64),
+    /// Hue / channel-gain correction: every channel's mean raised to the highest one.
+    ChannelGain,
 }
 
 /// The three channels' gains for `img` (RGB).
@@ -52,13 +59,14 @@ pub fn gains(img: &RgbImage, balance: Balance) -> [f64; 3] {
         255.0
     };
     let stat: [f64; 3] = std::array::from_fn(|c| match balance {
-        Balance::GrayWorld => mean(c),
+        Balance::GrayWorld | Balance::ChannelGain => mean(c),
         Balance::WhitePatch => percentile(c, 100.0),
         Balance::WhitePatchPercentile(q) => percentile(c, q.clamp(f64::MIN_POSITIVE, 100.0)),
     });
     let target = match balance {
         Balance::GrayWorld => stat.iter().sum::<f64>() / 3.0,
-        _ => 255.0,
+        Balance::ChannelGain => stat.iter().copied().fold(0.0, f64::max),
+        Balance::WhitePatch | Balance::WhitePatchPercentile(_) => 255.0,
     };
     stat.map(|s| if s > 0.0 { target / s } else { 1.0 })
 }
@@ -158,5 +166,30 @@ mod tests {
         // A black channel keeps its gain of 1.
         let black = RgbImage::from_pixel(3, 3, image::Rgb([0, 10, 20]));
         assert_eq!(gains(&black, Balance::WhitePatch)[0], 1.0);
+    }
+
+    #[test]
+    fn channel_gain_raises_the_means_to_the_strongest() {
+        let img = cast_image();
+        let m: Vec<f64> = (0..3)
+            .map(|c| img.pixels().map(|p| f64::from(p.0[c])).sum::<f64>() / 2000.0)
+            .collect();
+        let top = m.iter().copied().fold(0.0, f64::max);
+        let g = gains(&img, Balance::ChannelGain);
+        for c in 0..3 {
+            assert!((g[c] - top / m[c]).abs() < 1e-12);
+        }
+        // Blue is the strongest channel of the cast: it keeps its values, red gains most.
+        assert_eq!(g[2], 1.0);
+        assert!(g[0] > g[1] && g[1] > 1.0);
+        let out = white_balance(&DynamicImage::ImageRgb8(img.clone()), Balance::ChannelGain);
+        let out = out.to_rgb8();
+        let blue_same = img
+            .pixels()
+            .zip(out.pixels())
+            .all(|(a, b)| a.0[2] == b.0[2]);
+        assert!(blue_same);
+        let red_mean = out.pixels().map(|p| f64::from(p.0[0])).sum::<f64>() / 2000.0;
+        assert!((red_mean - top).abs() < 1.0, "{red_mean} against {top}");
     }
 }

@@ -13,9 +13,13 @@
 //! position relative to the tile centres (`x / tile_w - 0.5`, clamped to the outer tiles),
 //! in `f32`, rounded to the nearest level.
 //!
-//! Gray images only so far; colour (on L of Lab) comes with the rest of issue 14.
+//! Colour images ([`clahe`]) are equalised on L of Lab as the underwater papers do (OpenCV:
+//! `cvtColor(RGB2Lab)`, CLAHE of the L plane, `cvtColor(Lab2RGB)`), in OpenCV's 8-bit Lab
+//! encoding ([`super::lab`]): a and b are kept. The Lab conversion is not OpenCV's fixed-point
+//! one, so colour results differ from OpenCV's by a few levels where CLAHE's tables are steep
+//! (`colour_clahe_is_close_to_opencvs`).
 
-use image::GrayImage;
+use image::{DynamicImage, GrayImage};
 use rayon::prelude::*;
 
 use super::round_to_level;
@@ -178,6 +182,22 @@ pub fn clahe_gray(img: &GrayImage, params: &ClaheParams) -> GrayImage {
     GrayImage::from_raw(w as u32, h as u32, out).unwrap_or_else(|| img.clone())
 }
 
+/// CLAHE of a gray image, or of L of Lab for a colour one (alpha dropped).
+pub fn clahe(img: &DynamicImage, params: &ClaheParams) -> DynamicImage {
+    if !img.color().has_color() {
+        return DynamicImage::ImageLuma8(clahe_gray(&img.to_luma8(), params));
+    }
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    let tables = super::lab::LabTables::new();
+    let [l, a, b] = super::lab::to_lab8(&rgb, &tables);
+    let l = GrayImage::from_raw(w, h, l).map(|l| clahe_gray(&l, params).into_raw());
+    match l {
+        Some(l) => DynamicImage::ImageRgb8(super::lab::from_lab8(w, h, &[l, a, b], &tables)),
+        None => DynamicImage::ImageRgb8(rgb),
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -304,5 +324,52 @@ pub(crate) mod tests {
             let out = clahe_gray(&test_image(w, h), &ClaheParams::default());
             assert_eq!(out.dimensions(), (w, h));
         }
+    }
+
+    /// OpenCV 5.1.0's CLAHE on L of Lab (clip 2, 8x8) of a fixed colour image, committed:
+    ///
+    /// ```python
+    /// x, y = np.meshgrid(np.arange(67, dtype=np.uint64), np.arange(45, dtype=np.uint64))
+    /// h = lambda k: ((x * 131 + y * 977 + k) * 2654435761 % 97)
+    /// img = np.stack([(20 + x) + h(1) // 4, (60 + 2 * y) + h(2) // 2, (90 + x + y) + h(3) // 3], -1).astype(np.uint8)
+    /// lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab); lab[..., 0] = cv2.createCLAHE(2.0, (8, 8)).apply(lab[..., 0])
+    /// cv2.imwrite("tests/data/clahe_lab_opencv_67x45.png", cv2.cvtColor(lab, cv2.COLOR_Lab2RGB)[..., ::-1])
+    /// ```
+    #[test]
+    fn colour_clahe_is_close_to_opencvs() {
+        let input = image::RgbImage::from_fn(67, 45, |x, y| {
+            let h =
+                |k: u64| ((u64::from(x) * 131 + u64::from(y) * 977 + k) * 2_654_435_761 % 97) as u8;
+            image::Rgb([
+                (20 + x) as u8 + h(1) / 4,
+                (60 + 2 * y) as u8 + h(2) / 2,
+                (90 + x + y) as u8 + h(3) / 3,
+            ])
+        });
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data/clahe_lab_opencv_67x45.png");
+        let expected = image::open(path)
+            .expect("committed OpenCV output")
+            .to_rgb8();
+        let ours = clahe(&DynamicImage::ImageRgb8(input), &ClaheParams::default()).to_rgb8();
+        let diffs: Vec<u8> = ours
+            .as_raw()
+            .iter()
+            .zip(expected.as_raw())
+            .map(|(a, b)| a.abs_diff(*b))
+            .collect();
+        let worst = diffs.iter().copied().max().unwrap_or(0);
+        let over_one = diffs.iter().filter(|&&d| d > 1).count();
+        let mean = diffs.iter().map(|&d| f64::from(d)).sum::<f64>() / diffs.len() as f64;
+        let p = crate::enhance::psnr(
+            &DynamicImage::ImageRgb8(expected.clone()),
+            &DynamicImage::ImageRgb8(ours.clone()),
+        )
+        .unwrap_or(0.0);
+        eprintln!("clahe lab: worst {worst}, {over_one} samples over 1, mean {mean}, PSNR {p}");
+        // The Lab planes differ from OpenCV's fixed-point ones by a level in some pixels, and
+        // CLAHE's steep tables on this low-contrast image amplify that: measured worst 21, mean
+        // 2.13 levels. The gray CLAHE itself is exact (`clahe_equals_opencv`).
+        assert!(mean < 2.3 && p > 36.0, "mean {mean}, PSNR {p}");
     }
 }

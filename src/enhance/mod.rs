@@ -21,15 +21,20 @@ pub mod balance;
 pub mod clahe;
 pub mod dcp;
 pub mod histeq;
+pub mod lab;
 pub mod median;
+pub mod method;
 pub mod metrics;
+pub mod quality;
 
 pub use balance::{Balance, white_balance};
-pub use clahe::{ClaheParams, clahe_gray};
+pub use clahe::{ClaheParams, clahe, clahe_gray};
 pub use dcp::{DcpParams, dehaze};
 pub use histeq::{HistEq, hist_eq};
 pub use median::{AdaptiveMedianParams, MedianError, MedianParams, adaptive_median, median};
+pub use method::{EnhanceError, EnhanceParams, Method, enhance};
 pub use metrics::{MetricsError, psnr, ssim};
+pub use quality::{Uiqm, mean_gradient, uciqe, uiqm};
 
 /// `x` in `[0, 255]` rounded to the nearest level, ties to even (`cvRound`, as OpenCV's
 /// look-up tables round), clamped: adding and taking away 1.5 * 2^23 leaves an `f32` in

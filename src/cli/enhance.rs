@@ -1,0 +1,301 @@
+//! `reefmap enhance INPUT --method M --out DIR [--reference DIR] [--repeat N] [--json]`:
+//! enhance an image, a folder of images or every camera of a recording (EuRoC folder), write
+//! the results as PNG, and score them: always the no-reference figures (mean gradient, UCIQE,
+//! UIQM), and with `--reference` PSNR and SSIM against the reference of the same name.
+//!
+//! Outputs: an image `NAME.ext` becomes `DIR/NAME.png`; a recording's camera `camN` image
+//! `data/T.png` becomes `DIR/camN/T.png`. Each file is written atomically. `ms_per_image` is
+//! the time of the method alone (no decoding, encoding or scoring): the images are enhanced
+//! `--repeat` times each, and it is the median over those passes of a pass's mean per image.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use image::ImageEncoder;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use serde::Serialize;
+
+use super::{bad_argument, bad_input};
+use crate::enhance::{EnhanceParams, Method, enhance, mean_gradient, psnr, ssim, uciqe, uiqm};
+use crate::io::euroc::{ReadOptions, read_euroc, read_image};
+
+/// File extensions read as images in a folder.
+const IMAGE_EXTENSIONS: [&str; 9] = [
+    "png", "jpg", "jpeg", "bmp", "tif", "tiff", "pgm", "ppm", "webp",
+];
+
+/// Enhance images and score them.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// An image, a folder of images, or a recording (EuRoC/ASL folder: every camera).
+    pub input: PathBuf,
+    /// The enhancement method.
+    #[arg(long, value_enum)]
+    pub method: Method,
+    /// Output folder (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Folder of reference images, matched by name (file stem): adds PSNR and SSIM.
+    #[arg(long)]
+    pub reference: Option<PathBuf>,
+    /// Enhance every image this many times; `ms_per_image` is the median pass.
+    #[arg(long, default_value_t = 1)]
+    pub repeat: usize,
+    /// Print one JSON object (PRODUCT.md's keys, and each image's figures).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One input image and where its output goes.
+struct Job {
+    input: PathBuf,
+    /// The name the reference is looked up by (the file stem).
+    stem: String,
+    output: PathBuf,
+}
+
+#[derive(Debug, Serialize)]
+struct ImageScore {
+    name: String,
+    ms: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    psnr: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ssim: Option<f64>,
+    mean_gradient: f64,
+    uciqe: f64,
+    uiqm: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    method: Method,
+    images: usize,
+    ms_per_image: f64,
+    repeat: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    psnr: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ssim: Option<f64>,
+    mean_gradient: f64,
+    uciqe: f64,
+    uiqm: f64,
+    per_image: Vec<ImageScore>,
+}
+
+fn is_image(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
+fn stem(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// The images of a folder, by name.
+fn folder_images(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| bad_input(dir, e))? {
+        let path = entry.map_err(|e| bad_input(dir, e))?.path();
+        if path.is_file() && is_image(&path) {
+            files.push(path);
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
+/// Whether `dir` is a recording rather than a folder of images.
+fn is_recording(dir: &Path) -> bool {
+    dir.join("mav0").is_dir() || dir.join("cam0").join("data").is_dir()
+}
+
+/// What to enhance, and where each result goes.
+fn jobs(input: &Path, out: &Path) -> anyhow::Result<Vec<Job>> {
+    if input.is_file() {
+        return Ok(vec![Job {
+            input: input.to_path_buf(),
+            stem: stem(input),
+            output: out.join(format!("{}.png", stem(input))),
+        }]);
+    }
+    if !input.is_dir() {
+        return Err(bad_input(input, "no such image or folder"));
+    }
+    let jobs: Vec<Job> = if is_recording(input) {
+        let rec =
+            read_euroc(input, &ReadOptions::default()).map_err(|e| bad_input(&e.path, &e.kind))?;
+        rec.cameras
+            .iter()
+            .flat_map(|cam| {
+                cam.entries.iter().map(move |e| Job {
+                    input: e.path.clone(),
+                    stem: stem(&e.path),
+                    output: out.join(&cam.name).join(format!("{}.png", stem(&e.path))),
+                })
+            })
+            .collect()
+    } else {
+        folder_images(input)?
+            .into_iter()
+            .map(|p| Job {
+                stem: stem(&p),
+                output: out.join(format!("{}.png", stem(&p))),
+                input: p,
+            })
+            .collect()
+    };
+    if jobs.is_empty() {
+        return Err(bad_input(input, "holds no images"));
+    }
+    Ok(jobs)
+}
+
+/// The reference of `stem` in `dir`: the same stem with any image extension.
+fn reference_for(dir: &Path, stem: &str, references: &[PathBuf]) -> anyhow::Result<PathBuf> {
+    references
+        .iter()
+        .find(|p| self::stem(p) == stem)
+        .cloned()
+        .ok_or_else(|| bad_input(dir, format!("holds no reference image named {stem}")))
+}
+
+fn write_png(image: &image::DynamicImage, path: &Path) -> anyhow::Result<()> {
+    let mut bytes = Vec::with_capacity(image.as_bytes().len() / 2);
+    PngEncoder::new_with_quality(&mut bytes, CompressionType::Fast, FilterType::Sub).write_image(
+        image.as_bytes(),
+        image.width(),
+        image.height(),
+        image.color().into(),
+    )?;
+    crate::io::atomic::write_bytes_atomic(path, &bytes)
+        .map_err(|e| anyhow::Error::new(e).context(path.display().to_string()))
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 { f64::NAN } else { sum / n as f64 }
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_unstable_by(f64::total_cmp);
+    let n = values.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => values[n / 2],
+        _ => (values[n / 2 - 1] + values[n / 2]) / 2.0,
+    }
+}
+
+impl Args {
+    pub fn run(&self) -> anyhow::Result<()> {
+        if self.repeat == 0 {
+            return Err(bad_argument("--repeat 0: at least 1"));
+        }
+        if self.out.exists() && !self.out.is_dir() {
+            return Err(bad_input(&self.out, "exists and is not a folder"));
+        }
+        let jobs = jobs(&self.input, &self.out)?;
+        let references = match &self.reference {
+            Some(dir) if dir.is_dir() => Some((dir, folder_images(dir)?)),
+            Some(dir) => return Err(bad_input(dir, "no such folder")),
+            None => None,
+        };
+        let params = EnhanceParams::default();
+        let mut pass_ms = vec![0.0; self.repeat];
+        let mut scores = Vec::with_capacity(jobs.len());
+        for job in &jobs {
+            let img = read_image(&job.input).map_err(|e| bad_input(&e.path, &e.kind))?;
+            let reference = match &references {
+                Some((dir, files)) => {
+                    let path = reference_for(dir, &job.stem, files)?;
+                    Some((
+                        read_image(&path).map_err(|e| bad_input(&e.path, &e.kind))?,
+                        path,
+                    ))
+                }
+                None => None,
+            };
+            let mut out = None;
+            let mut times = Vec::with_capacity(self.repeat);
+            for pass in &mut pass_ms {
+                let start = Instant::now();
+                let result = enhance(&img, self.method, &params).map_err(bad_argument)?;
+                let ms = start.elapsed().as_secs_f64() * 1e3;
+                *pass += ms;
+                times.push(ms);
+                out = Some(result);
+            }
+            let Some(out) = out else { continue };
+            if let Some(dir) = job.output.parent() {
+                std::fs::create_dir_all(dir).map_err(|e| bad_input(dir, e))?;
+            }
+            write_png(&out, &job.output)?;
+            let (p, s) = match &reference {
+                Some((r, path)) => {
+                    // The reference in the output's kind (a colour reference of a gray input
+                    // is compared in gray).
+                    let r = if out.color().has_color() {
+                        image::DynamicImage::ImageRgb8(r.to_rgb8())
+                    } else {
+                        image::DynamicImage::ImageLuma8(r.to_luma8())
+                    };
+                    (
+                        Some(psnr(&r, &out).map_err(|e| bad_input(path, e))?),
+                        Some(ssim(&r, &out).map_err(|e| bad_input(path, e))?),
+                    )
+                }
+                None => (None, None),
+            };
+            scores.push(ImageScore {
+                name: job
+                    .input
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                ms: median(times),
+                psnr: p,
+                ssim: s,
+                mean_gradient: mean_gradient(&out),
+                uciqe: uciqe(&out),
+                uiqm: uiqm(&out).uiqm,
+            });
+        }
+        let n = scores.len();
+        let scored = references.is_some();
+        let report = Report {
+            method: self.method,
+            images: n,
+            ms_per_image: median(pass_ms.iter().map(|t| t / n.max(1) as f64).collect()),
+            repeat: self.repeat,
+            psnr: scored.then(|| mean(scores.iter().filter_map(|s| s.psnr))),
+            ssim: scored.then(|| mean(scores.iter().filter_map(|s| s.ssim))),
+            mean_gradient: mean(scores.iter().map(|s| s.mean_gradient)),
+            uciqe: mean(scores.iter().map(|s| s.uciqe)),
+            uiqm: mean(scores.iter().map(|s| s.uiqm)),
+            per_image: scores,
+        };
+        if self.json {
+            println!("{}", serde_json::to_string(&report)?);
+        } else {
+            let refs = match (report.psnr, report.ssim) {
+                (Some(p), Some(s)) => format!(", PSNR {p:.2} dB, SSIM {s:.4}"),
+                _ => String::new(),
+            };
+            println!(
+                "{}: {} images into {} in {:.2} ms each{refs}; mean gradient {:.2}, UCIQE {:.4}, UIQM {:.3}",
+                report.method,
+                report.images,
+                self.out.display(),
+                report.ms_per_image,
+                report.mean_gradient,
+                report.uciqe,
+                report.uiqm
+            );
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,305 @@
+//! sRGB to CIE L*a*b* and back (D65 white), in floats and in OpenCV's 8-bit encoding.
+//!
+//! The conversion is the one OpenCV's `cvtColor(..., COLOR_RGB2Lab)` and scikit-image's
+//! `rgb2lab` document: the sRGB transfer function undone (`c / 12.92` up to 0.04045, else
+//! `((c + 0.055) / 1.055)^2.4`), the sRGB-to-XYZ matrix of D65 (OpenCV's `sRGB2XYZ_D65`),
+//! X and Z divided by the white point (0.950456, 1.088754), then
+//! `f(t) = t^(1/3)` above `(6/29)^3`, else `t / (3 (6/29)^2) + 4/29`, and
+//! `L* = 116 f(Y) - 16`, `a* = 500 (f(X) - f(Y))`, `b* = 200 (f(Y) - f(Z))`.
+//!
+//! The 8-bit encoding is OpenCV's: `L = L* 255 / 100`, `a = a* + 128`, `b = b* + 128`,
+//! rounded and clamped. OpenCV computes its 8-bit conversion in fixed point with its own
+//! tables (a trilinear interpolation of a 33^3 grid); [`to_lab8`] computes it in `f32` with a
+//! cube-root table (4096 intervals, linearly interpolated: below 1e-4 of the value), and the
+//! two differ by a level or two in about 10 % of the samples (`lab8_is_opencvs_within_two_levels`).
+//!
+//! The way back inverts each step; the sRGB transfer function is applied through a table of
+//! 8192 intervals over the linear range (linearly interpolated) and rounded to a level.
+
+use image::RgbImage;
+use rayon::prelude::*;
+
+use super::round_to_level;
+
+/// sRGB to XYZ (D65), OpenCV's `sRGB2XYZ_D65`, and its inverse `XYZ2sRGB_D65`.
+const RGB_TO_XYZ: [[f32; 3]; 3] = [
+    [0.412_453, 0.357_580, 0.180_423],
+    [0.212_671, 0.715_160, 0.072_169],
+    [0.019_334, 0.119_193, 0.950_227],
+];
+const XYZ_TO_RGB: [[f32; 3]; 3] = [
+    [3.240_479, -1.537_15, -0.498_535],
+    [-0.969_256, 1.875_991, 0.041_556],
+    [0.055_648, -0.204_043, 1.057_311],
+];
+/// D65 white (X and Z; Y is 1).
+const WHITE_X: f32 = 0.950_456;
+const WHITE_Z: f32 = 1.088_754;
+/// `(6/29)^3`, below which `f` is linear.
+const EPSILON: f32 = 0.008_856_452;
+/// Intervals of the cube-root table over [0, 1.2] (X/Xn and Z/Zn reach about 1.09 for
+/// saturated colours) and of the transfer-function table over [0, 1].
+const CBRT_STEPS: usize = 4096;
+const CBRT_MAX: f32 = 1.2;
+const GAMMA_STEPS: usize = 8192;
+
+/// The sRGB transfer function undone, per 8-bit level.
+fn linear_table() -> [f32; 256] {
+    std::array::from_fn(|v| {
+        let c = v as f32 / 255.0;
+        if c <= 0.040_45 {
+            c / 12.92
+        } else {
+            ((c + 0.055) / 1.055).powf(2.4)
+        }
+    })
+}
+
+/// `f(t)` of CIE Lab, exactly.
+fn lab_f(t: f32) -> f32 {
+    if t > EPSILON {
+        t.cbrt()
+    } else {
+        t / (3.0 * (6.0_f32 / 29.0).powi(2)) + 4.0 / 29.0
+    }
+}
+
+/// The inverse of [`lab_f`].
+fn lab_f_inv(f: f32) -> f32 {
+    if f > 6.0 / 29.0 {
+        f * f * f
+    } else {
+        3.0 * (6.0_f32 / 29.0).powi(2) * (f - 4.0 / 29.0)
+    }
+}
+
+/// Tables for converting many pixels: the linear level of each 8-bit value, `f` sampled over
+/// `[0, CBRT_MAX]` and the sRGB transfer function sampled over `[0, 1]`.
+pub struct LabTables {
+    linear: [f32; 256],
+    f: Vec<f32>,
+    gamma: Vec<f32>,
+}
+
+impl Default for LabTables {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LabTables {
+    pub fn new() -> Self {
+        let f = (0..=CBRT_STEPS + 1)
+            .map(|i| lab_f(i as f32 * CBRT_MAX / CBRT_STEPS as f32))
+            .collect();
+        let gamma = (0..=GAMMA_STEPS + 1)
+            .map(|i| {
+                let c = i as f32 / GAMMA_STEPS as f32;
+                let s = if c <= 0.003_130_8 {
+                    12.92 * c
+                } else {
+                    1.055 * c.powf(1.0 / 2.4) - 0.055
+                };
+                s * 255.0
+            })
+            .collect();
+        Self {
+            linear: linear_table(),
+            f,
+            gamma,
+        }
+    }
+
+    /// `f(t)` from the table (linear interpolation; exact formula beyond its range).
+    #[inline]
+    fn f(&self, t: f32) -> f32 {
+        let x = t.max(0.0) * (CBRT_STEPS as f32 / CBRT_MAX);
+        if x >= CBRT_STEPS as f32 {
+            return lab_f(t);
+        }
+        let i = x as usize;
+        let a = x - i as f32;
+        self.f[i] + (self.f[i + 1] - self.f[i]) * a
+    }
+
+    /// A linear channel value to an 8-bit sRGB level.
+    #[inline]
+    fn encode(&self, c: f32) -> u8 {
+        let x = c.clamp(0.0, 1.0) * GAMMA_STEPS as f32;
+        let i = x as usize;
+        let a = x - i as f32;
+        round_to_level(self.gamma[i] + (self.gamma[i + 1] - self.gamma[i]) * a)
+    }
+
+    /// CIE L*a*b* (floats) of an 8-bit sRGB pixel, through the tables.
+    #[inline]
+    pub fn lab(&self, rgb: [u8; 3]) -> [f32; 3] {
+        let lin = rgb.map(|v| self.linear[usize::from(v)]);
+        let dot = |m: &[f32; 3]| m[0] * lin[0] + m[1] * lin[1] + m[2] * lin[2];
+        let (x, y, z) = (
+            dot(&RGB_TO_XYZ[0]) / WHITE_X,
+            dot(&RGB_TO_XYZ[1]),
+            dot(&RGB_TO_XYZ[2]) / WHITE_Z,
+        );
+        let (fx, fy, fz) = (self.f(x), self.f(y), self.f(z));
+        [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
+    }
+
+    /// 8-bit sRGB of CIE L*a*b* (floats), rounded and clamped to the gamut.
+    #[inline]
+    pub fn rgb(&self, lab: [f32; 3]) -> [u8; 3] {
+        let fy = (lab[0] + 16.0) / 116.0;
+        let (fx, fz) = (fy + lab[1] / 500.0, fy - lab[2] / 200.0);
+        let xyz = [
+            lab_f_inv(fx) * WHITE_X,
+            lab_f_inv(fy),
+            lab_f_inv(fz) * WHITE_Z,
+        ];
+        XYZ_TO_RGB.map(|m| self.encode(m[0] * xyz[0] + m[1] * xyz[1] + m[2] * xyz[2]))
+    }
+}
+
+/// CIE L*a*b* of an 8-bit sRGB pixel by the formulas alone (the slow reference).
+pub fn lab_exact(rgb: [u8; 3]) -> [f32; 3] {
+    let lin = rgb.map(|v| {
+        let c = f32::from(v) / 255.0;
+        if c <= 0.040_45 {
+            c / 12.92
+        } else {
+            ((c + 0.055) / 1.055).powf(2.4)
+        }
+    });
+    let dot = |m: &[f32; 3]| m[0] * lin[0] + m[1] * lin[1] + m[2] * lin[2];
+    let fx = lab_f(dot(&RGB_TO_XYZ[0]) / WHITE_X);
+    let fy = lab_f(dot(&RGB_TO_XYZ[1]));
+    let fz = lab_f(dot(&RGB_TO_XYZ[2]) / WHITE_Z);
+    [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
+}
+
+/// An image's three 8-bit Lab planes (OpenCV's encoding), rows in parallel.
+pub fn to_lab8(img: &RgbImage, tables: &LabTables) -> [Vec<u8>; 3] {
+    let n = img.width() as usize * img.height() as usize;
+    let mut planes = [vec![0u8; n], vec![0u8; n], vec![0u8; n]];
+    let [l, a, b] = &mut planes;
+    let w = (img.width() as usize).max(1);
+    l.par_chunks_mut(w)
+        .zip(a.par_chunks_mut(w))
+        .zip(b.par_chunks_mut(w))
+        .zip(img.as_raw().par_chunks(3 * w))
+        .for_each(|(((l, a), b), src)| {
+            for (i, px) in src.chunks_exact(3).enumerate() {
+                let [ls, as_, bs] = tables.lab([px[0], px[1], px[2]]);
+                l[i] = round_to_level(ls * (255.0 / 100.0));
+                a[i] = round_to_level(as_ + 128.0);
+                b[i] = round_to_level(bs + 128.0);
+            }
+        });
+    planes
+}
+
+/// The RGB image of three 8-bit Lab planes (OpenCV's encoding), rows in parallel.
+pub fn from_lab8(w: u32, h: u32, planes: &[Vec<u8>; 3], tables: &LabTables) -> RgbImage {
+    let (wu, n) = ((w as usize).max(1), w as usize * h as usize);
+    let mut out = vec![0u8; 3 * n];
+    out.par_chunks_mut(3 * wu).enumerate().for_each(|(y, row)| {
+        for (i, px) in row.chunks_exact_mut(3).enumerate() {
+            let k = y * wu + i;
+            let lab = [
+                f32::from(planes[0][k]) * (100.0 / 255.0),
+                f32::from(planes[1][k]) - 128.0,
+                f32::from(planes[2][k]) - 128.0,
+            ];
+            px.copy_from_slice(&tables.rgb(lab));
+        }
+    });
+    RgbImage::from_raw(w, h, out).unwrap_or_else(|| RgbImage::new(w, h))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tables_equal_the_formulas() {
+        let t = LabTables::new();
+        let mut worst = 0.0_f32;
+        for r in (0..=255).step_by(5) {
+            for g in (0..=255).step_by(5) {
+                for b in (0..=255).step_by(5) {
+                    let (x, y) = (t.lab([r, g, b]), lab_exact([r, g, b]));
+                    for c in 0..3 {
+                        worst = worst.max((x[c] - y[c]).abs());
+                    }
+                }
+            }
+        }
+        assert!(worst < 0.01, "table Lab off by {worst}");
+    }
+
+    #[test]
+    fn known_colours() {
+        // White, black and sRGB red in CIE Lab (D65): (100, 0, 0), (0, 0, 0),
+        // (53.24, 80.09, 67.20).
+        let close =
+            |a: [f32; 3], b: [f32; 3], tol: f32| a.iter().zip(&b).all(|(x, y)| (x - y).abs() < tol);
+        assert!(close(lab_exact([255, 255, 255]), [100.0, 0.0, 0.0], 0.01));
+        assert!(close(lab_exact([0, 0, 0]), [0.0, 0.0, 0.0], 1e-4));
+        assert!(close(lab_exact([255, 0, 0]), [53.24, 80.09, 67.20], 0.05));
+    }
+
+    #[test]
+    fn round_trip_within_a_level() {
+        let t = LabTables::new();
+        let mut worst = 0;
+        for r in (0..=255).step_by(3) {
+            for g in (0..=255).step_by(3) {
+                for b in (0..=255).step_by(3) {
+                    let back = t.rgb(t.lab([r, g, b]));
+                    for (x, y) in back.iter().zip([r, g, b]) {
+                        worst = worst.max(x.abs_diff(y));
+                    }
+                }
+            }
+        }
+        assert!(worst <= 1, "float round trip off by {worst}");
+    }
+
+    /// OpenCV 5.1.0's 8-bit `cvtColor(COLOR_RGB2Lab)` of a fixed image, committed as a PNG
+    /// whose R, G, B hold L, a, b:
+    ///
+    /// ```python
+    /// x, y = np.meshgrid(np.arange(64), np.arange(48))
+    /// img = np.stack([(x * 4) % 256, (y * 5) % 256, (x * y) % 256], -1).astype(np.uint8)
+    /// cv2.imwrite("tests/data/lab_opencv_64x48.png", cv2.cvtColor(img, cv2.COLOR_RGB2Lab)[..., ::-1])
+    /// ```
+    #[test]
+    fn lab8_is_opencvs_within_two_levels() {
+        let img = RgbImage::from_fn(64, 48, |x, y| {
+            image::Rgb([
+                (x * 4 % 256) as u8,
+                (y * 5 % 256) as u8,
+                (x * y % 256) as u8,
+            ])
+        });
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data/lab_opencv_64x48.png");
+        let expected = image::open(path)
+            .expect("committed OpenCV output")
+            .to_rgb8();
+        let t = LabTables::new();
+        let ours = to_lab8(&img, &t);
+        let mut worst = 0;
+        let mut differ = 0;
+        for (k, p) in expected.pixels().enumerate() {
+            for c in 0..3 {
+                let d = ours[c][k].abs_diff(p.0[c]);
+                worst = worst.max(d);
+                differ += usize::from(d > 0);
+            }
+        }
+        // OpenCV's 8-bit path interpolates a 33^3 table in fixed point; measured: 962 of the
+        // 9216 samples differ, by at most 2.
+        assert!(worst <= 2, "off by {worst}");
+        assert!(differ * 9 <= 3 * 64 * 48, "{differ} samples differ");
+    }
+}

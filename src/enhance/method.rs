@@ -1,0 +1,247 @@
+//! The enhancement methods by name (PRODUCT.md's list), with their parameters in one place:
+//! what `reefmap enhance --method`, `process --enhance` and the matching study run.
+//!
+//! Every method takes an 8-bit gray or colour image and returns one of the same size and kind
+//! (alpha dropped). Methods that work on colour alone (the white balances and the channel
+//! gains) return a gray image unchanged; histogram equalisation of a gray image is the plain
+//! one whichever colour space is named.
+
+use image::DynamicImage;
+
+use super::balance::{Balance, white_balance};
+use super::clahe::{ClaheParams, clahe};
+use super::dcp::{DcpParams, dehaze};
+use super::histeq::{HistEq, hist_eq};
+use super::median::{AdaptiveMedianParams, MedianError, MedianParams, median};
+
+/// An enhancement method, by its command-line name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The image as it is.
+    None,
+    /// CLAHE (clip 2, 8x8 tiles; on L of Lab for colour).
+    Clahe,
+    /// 3x3 median.
+    Median,
+    /// Adaptive median (windows up to 7x7).
+    AdaptiveMedian,
+    /// Dark channel prior with guided-filter transmission.
+    Dcp,
+    /// Underwater dark channel prior (green and blue only).
+    Udcp,
+    /// Gray-world white balance.
+    GrayWorld,
+    /// White-patch (max-RGB) white balance.
+    WhitePatch,
+    /// White patch from each channel's 99th percentile.
+    WhitePatchP99,
+    /// Histogram equalisation of each RGB channel.
+    HistEq,
+    /// Histogram equalisation of V of HSV.
+    HistEqHsv,
+    /// Histogram equalisation of Y of YCbCr.
+    HistEqYcbcr,
+    /// Hue / channel-gain correction: channel means raised to the strongest.
+    HueGain,
+}
+
+impl Method {
+    /// Every method, in PRODUCT.md's order.
+    pub const ALL: [Method; 13] = [
+        Method::None,
+        Method::Clahe,
+        Method::Median,
+        Method::AdaptiveMedian,
+        Method::Dcp,
+        Method::Udcp,
+        Method::GrayWorld,
+        Method::WhitePatch,
+        Method::WhitePatchP99,
+        Method::HistEq,
+        Method::HistEqHsv,
+        Method::HistEqYcbcr,
+        Method::HueGain,
+    ];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::None => "none",
+            Method::Clahe => "clahe",
+            Method::Median => "median",
+            Method::AdaptiveMedian => "adaptive-median",
+            Method::Dcp => "dcp",
+            Method::Udcp => "udcp",
+            Method::GrayWorld => "gray-world",
+            Method::WhitePatch => "white-patch",
+            Method::WhitePatchP99 => "white-patch-p99",
+            Method::HistEq => "hist-eq",
+            Method::HistEqHsv => "hist-eq-hsv",
+            Method::HistEqYcbcr => "hist-eq-ycbcr",
+            Method::HueGain => "hue-gain",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Every method's parameters (the papers' values by default).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnhanceParams {
+    pub clahe: ClaheParams,
+    pub median: MedianParams,
+    pub adaptive_median: AdaptiveMedianParams,
+    pub dcp: DcpParams,
+    /// The percentile of `white-patch-p99`.
+    pub white_patch_percentile: f64,
+}
+
+impl Default for EnhanceParams {
+    fn default() -> Self {
+        Self {
+            clahe: ClaheParams::default(),
+            median: MedianParams::default(),
+            adaptive_median: AdaptiveMedianParams::default(),
+            dcp: DcpParams::default(),
+            white_patch_percentile: 99.0,
+        }
+    }
+}
+
+/// Errors of an enhancement: parameters a method cannot run with.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum EnhanceError {
+    #[error(transparent)]
+    Median(#[from] MedianError),
+    #[error("white-patch percentile {percentile}: in (0, 100]")]
+    Percentile { percentile: f64 },
+}
+
+/// `img` enhanced by `method`.
+///
+/// # Errors
+/// Parameters the method cannot run with (a median window other than 3 or 5, a percentile
+/// outside (0, 100]).
+///
+/// ```
+/// use reefmap::enhance::{EnhanceParams, Method, enhance};
+/// let img = image::DynamicImage::ImageLuma8(image::GrayImage::from_pixel(32, 24, image::Luma([90])));
+/// let out = enhance(&img, Method::Clahe, &EnhanceParams::default()).unwrap();
+/// assert_eq!((out.width(), out.height()), (32, 24));
+/// ```
+pub fn enhance(
+    img: &DynamicImage,
+    method: Method,
+    params: &EnhanceParams,
+) -> Result<DynamicImage, EnhanceError> {
+    // One kind out for each kind in: 8-bit gray or RGB.
+    let img = if img.color().has_color() {
+        std::borrow::Cow::Owned(DynamicImage::ImageRgb8(img.to_rgb8()))
+    } else if matches!(img, DynamicImage::ImageLuma8(_)) {
+        std::borrow::Cow::Borrowed(img)
+    } else {
+        std::borrow::Cow::Owned(DynamicImage::ImageLuma8(img.to_luma8()))
+    };
+    let img = img.as_ref();
+    Ok(match method {
+        Method::None => img.clone(),
+        Method::Clahe => clahe(img, &params.clahe),
+        Method::Median => median(img, &params.median)?,
+        Method::AdaptiveMedian => super::median::adaptive_median(img, &params.adaptive_median)?,
+        Method::Dcp => dehaze(img, &params.dcp, false),
+        Method::Udcp => dehaze(img, &params.dcp, true),
+        Method::GrayWorld => white_balance(img, Balance::GrayWorld),
+        Method::WhitePatch => white_balance(img, Balance::WhitePatch),
+        Method::WhitePatchP99 => {
+            let q = params.white_patch_percentile;
+            if !(q > 0.0 && q <= 100.0) {
+                return Err(EnhanceError::Percentile { percentile: q });
+            }
+            white_balance(img, Balance::WhitePatchPercentile(q))
+        }
+        Method::HistEq => hist_eq(img, HistEq::Rgb),
+        Method::HistEqHsv => hist_eq(img, HistEq::Hsv),
+        Method::HistEqYcbcr => hist_eq(img, HistEq::Ycbcr),
+        Method::HueGain => white_balance(img, Balance::ChannelGain),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::ValueEnum;
+
+    fn inputs() -> Vec<DynamicImage> {
+        let gray = crate::enhance::clahe::tests::test_image(67, 45);
+        let rgb = image::RgbImage::from_fn(67, 45, |x, y| {
+            let v = gray.get_pixel(x, y).0[0];
+            image::Rgb([v / 3, v / 2 + 60, v / 2 + 90])
+        });
+        let rgba = image::RgbaImage::from_fn(67, 45, |x, y| {
+            let p = rgb.get_pixel(x, y).0;
+            image::Rgba([p[0], p[1], p[2], 200])
+        });
+        let gray16 = DynamicImage::ImageLuma8(gray.clone()).to_luma16();
+        vec![
+            DynamicImage::ImageLuma8(gray),
+            DynamicImage::ImageRgb8(rgb),
+            DynamicImage::ImageRgba8(rgba),
+            DynamicImage::ImageLuma16(gray16),
+        ]
+    }
+
+    #[test]
+    fn every_method_keeps_size_and_gives_8_bit_gray_or_rgb() {
+        let params = EnhanceParams::default();
+        for img in inputs() {
+            for m in Method::ALL {
+                let out = enhance(&img, m, &params).unwrap();
+                assert_eq!((out.width(), out.height()), (67, 45), "{m}");
+                if img.color().has_color() {
+                    assert!(
+                        matches!(out, DynamicImage::ImageRgb8(_)),
+                        "{m}: {:?}",
+                        out.color()
+                    );
+                } else {
+                    assert!(
+                        matches!(out, DynamicImage::ImageLuma8(_)),
+                        "{m}: {:?}",
+                        out.color()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn names_are_the_command_line_values() {
+        for m in Method::ALL {
+            let value = m.to_possible_value().unwrap();
+            assert_eq!(value.get_name(), m.name());
+            assert_eq!(Method::from_str(m.name(), false), Ok(m));
+        }
+        assert_eq!(Method::ALL.len(), Method::value_variants().len());
+        assert!(Method::from_str("clahe2", false).is_err());
+    }
+
+    #[test]
+    fn bad_parameters_are_errors() {
+        let img = &inputs()[1];
+        let mut p = EnhanceParams::default();
+        p.median.ksize = 4;
+        assert!(matches!(
+            enhance(img, Method::Median, &p),
+            Err(EnhanceError::Median(_))
+        ));
+        let mut p = EnhanceParams::default();
+        p.white_patch_percentile = 0.0;
+        assert!(enhance(img, Method::WhitePatchP99, &p).is_err());
+    }
+}
