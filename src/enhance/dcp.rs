@@ -7,16 +7,20 @@
 //! 1. the dark channel `D(x) = min over the patch around x of min over the channels of I`
 //!    (a 15x15 patch; channels: all for DCP, green and blue for UDCP, the one for gray);
 //! 2. the atmospheric (veiling) light `A`: among the brightest 0.1 % of `D` (at least one
-//!    pixel), the colour of the pixel whose channels (those of step 1) sum highest;
+//!    pixel; every pixel at or above the value of that rank), the colour of the pixel whose
+//!    channels (those of step 1) sum highest (the first in row order among equals);
 //! 3. the transmission `t = 1 - omega * dark channel of I / A` (omega 0.95: a little haze
 //!    kept, for depth perception);
 //! 4. `t` refined by the guided filter with the image's gray level as the guide (radius 40 px,
-//!    epsilon 1e-3; windows clipped at the border, as the box filter of He's code);
+//!    epsilon 1e-3; windows clipped at the border, as the box filter of He's code), computed
+//!    as He & Sun's fast guided filter: the coefficients on 4x subsampled planes (radius 10),
+//!    bilinearly upsampled (`guided_subsample` 1 gives the full-resolution filter; the
+//!    transmission is smooth, so the two differ little: see the tests);
 //! 5. `J = (I - A) / max(t, t0) + A` for every channel, t0 = 0.1, rounded and clamped.
 //!
 //! The minimum filters are separable (a square's minimum is the minimum of its rows' minima;
 //! van Herk / Gil-Werman along the rows); the box filters are running sums (O(1) per pixel),
-//! in `f64`.
+//! in `f64`; the planes are `f32`.
 
 use image::{DynamicImage, GrayImage, RgbImage};
 use rayon::prelude::*;
@@ -36,6 +40,8 @@ pub struct DcpParams {
     /// The guided filter's window radius (px; 0: no refinement) and regularisation.
     pub guided_radius: u32,
     pub guided_eps: f64,
+    /// The fast guided filter's subsampling (He & Sun 2015; 1: the filter at full resolution).
+    pub guided_subsample: u32,
 }
 
 impl Default for DcpParams {
@@ -47,6 +53,7 @@ impl Default for DcpParams {
             bright_fraction: 0.001,
             guided_radius: 40,
             guided_eps: 1e-3,
+            guided_subsample: 4,
         }
     }
 }
@@ -56,7 +63,7 @@ impl Default for DcpParams {
 /// by `r` on either side, is cut into blocks of `k = 2r + 1`; within each block a running
 /// minimum from the left (`g`) and from the right (`h`); the window starting at padded index
 /// `j` spans at most two blocks, and its minimum is `min(h[j], g[j + k - 1])`.
-fn min_1d(line: &[f64], r: usize, g: &mut Vec<f64>, h: &mut Vec<f64>, out: &mut [f64]) {
+fn min_1d(line: &[f32], r: usize, g: &mut Vec<f32>, h: &mut Vec<f32>, out: &mut [f32]) {
     let n = line.len();
     let k = 2 * r + 1;
     let len = (n + 2 * r).div_ceil(k) * k;
@@ -64,13 +71,13 @@ fn min_1d(line: &[f64], r: usize, g: &mut Vec<f64>, h: &mut Vec<f64>, out: &mut 
         if j >= r && j - r < n {
             line[j - r]
         } else {
-            f64::INFINITY
+            f32::INFINITY
         }
     };
     g.clear();
     h.clear();
-    g.resize(len, f64::INFINITY);
-    h.resize(len, f64::INFINITY);
+    g.resize(len, f32::INFINITY);
+    h.resize(len, f32::INFINITY);
     for b in (0..len).step_by(k) {
         g[b] = at(b);
         for j in b + 1..b + k {
@@ -88,7 +95,7 @@ fn min_1d(line: &[f64], r: usize, g: &mut Vec<f64>, h: &mut Vec<f64>, out: &mut 
 
 /// The minimum over the `(2r + 1)²` square around each pixel (clipped at the borders):
 /// rows, then columns (a square's minimum is the minimum of its rows' minima).
-pub fn min_filter(px: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
+pub fn min_filter(px: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     let mut rows = vec![0.0; w * h];
     rows.par_chunks_mut(w.max(1)).enumerate().for_each_init(
         || (Vec::new(), Vec::new()),
@@ -155,6 +162,20 @@ pub fn box_mean(px: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
 
 /// He's guided filter of `p` with the gray guide `guide` (both `w x h`, values in [0, 1]).
 pub fn guided_filter(guide: &[f64], p: &[f64], w: usize, h: usize, r: usize, eps: f64) -> Vec<f64> {
+    let (ma, mb) = guided_coefficients(guide, p, w, h, r, eps);
+    (0..w * h).map(|k| ma[k] * guide[k] + mb[k]).collect()
+}
+
+/// The box means of the guided filter's linear coefficients `a` and `b` (`q = mean_a I +
+/// mean_b`).
+fn guided_coefficients(
+    guide: &[f64],
+    p: &[f64],
+    w: usize,
+    h: usize,
+    r: usize,
+    eps: f64,
+) -> (Vec<f64>, Vec<f64>) {
     let mean = |v: &[f64]| box_mean(v, w, h, r);
     let prod = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).collect::<Vec<_>>();
     let (mi, mp) = (mean(guide), mean(p));
@@ -163,8 +184,80 @@ pub fn guided_filter(guide: &[f64], p: &[f64], w: usize, h: usize, r: usize, eps
         .map(|k| (mip[k] - mi[k] * mp[k]) / (mii[k] - mi[k] * mi[k] + eps))
         .collect();
     let b: Vec<f64> = (0..w * h).map(|k| mp[k] - a[k] * mi[k]).collect();
-    let (ma, mb) = (mean(&a), mean(&b));
-    (0..w * h).map(|k| ma[k] * guide[k] + mb[k]).collect()
+    (mean(&a), mean(&b))
+}
+
+/// The mean of each `s x s` block of a plane (the last blocks of a row or column cut by the
+/// border), as `f64`: the plane at `1 / s` of its size (rounded up).
+fn block_means(px: &[f32], w: usize, h: usize, s: usize) -> (Vec<f64>, usize, usize) {
+    let (sw, sh) = (w.div_ceil(s), h.div_ceil(s));
+    let mut out = vec![0.0; sw * sh];
+    out.par_chunks_mut(sw).enumerate().for_each(|(by, row)| {
+        let ys = by * s..((by + 1) * s).min(h);
+        let rows = ys.len() as f64;
+        for y in ys {
+            for (bx, o) in row.iter_mut().enumerate() {
+                let xs = bx * s..((bx + 1) * s).min(w);
+                *o += px[y * w + xs.start..y * w + xs.end]
+                    .iter()
+                    .map(|&v| f64::from(v))
+                    .sum::<f64>();
+            }
+        }
+        for (bx, o) in row.iter_mut().enumerate() {
+            let cols = (((bx + 1) * s).min(w) - bx * s) as f64;
+            *o /= rows * cols;
+        }
+    });
+    (out, sw, sh)
+}
+
+/// He & Sun's fast guided filter ("Fast Guided Filter", arXiv:1505.00996, 2015): the linear
+/// coefficients computed on the guide and input subsampled by `s` (block means, window radius
+/// `r / s`), their box means bilinearly upsampled (block centres at `(i + 0.5) s`, clamped at
+/// the border), and `q = mean_a I + mean_b` at full resolution. `s = 1` is the guided filter.
+pub fn fast_guided_filter(
+    guide: &[f32],
+    p: &[f32],
+    w: usize,
+    h: usize,
+    r: usize,
+    eps: f64,
+    s: usize,
+) -> Vec<f32> {
+    let s = s.max(1);
+    let (gi, sw, sh) = block_means(guide, w, h, s);
+    let (pi, _, _) = block_means(p, w, h, s);
+    let (ma, mb) = guided_coefficients(&gi, &pi, sw, sh, (r / s).max(1).min(r), eps);
+    let (ma, mb): (Vec<f32>, Vec<f32>) = (
+        ma.iter().map(|&v| v as f32).collect(),
+        mb.iter().map(|&v| v as f32).collect(),
+    );
+    // Per column: the two block columns around it and the second one's weight.
+    let around = |pos: usize, n: usize| -> (usize, usize, f32) {
+        let f = (pos as f32 + 0.5) / s as f32 - 0.5;
+        if f <= 0.0 {
+            return (0, 0, 0.0);
+        }
+        let lo = (f.floor() as usize).min(n - 1);
+        let hi = (lo + 1).min(n - 1);
+        (lo, hi, f - lo as f32)
+    };
+    let columns: Vec<(usize, usize, f32)> = (0..w).map(|x| around(x, sw)).collect();
+    let mut q = vec![0.0_f32; w * h];
+    q.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+        let (y0, y1, wy) = around(y, sh);
+        for (x, o) in row.iter_mut().enumerate() {
+            let (x0, x1, wx) = columns[x];
+            let lerp = |m: &[f32]| {
+                let top = m[y0 * sw + x0] * (1.0 - wx) + m[y0 * sw + x1] * wx;
+                let bottom = m[y1 * sw + x0] * (1.0 - wx) + m[y1 * sw + x1] * wx;
+                top * (1.0 - wy) + bottom * wy
+            };
+            *o = lerp(&ma) * guide[y * w + x] + lerp(&mb);
+        }
+    });
+    q
 }
 
 /// Dehaze `img` by the dark channel prior; `underwater` leaves red out of the dark channel
@@ -175,84 +268,96 @@ pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> Dynam
         return img.clone();
     }
     let colour = img.color().has_color();
-    let channels: Vec<Vec<f64>> = if colour {
-        let rgb = img.to_rgb8();
-        (0..3)
-            .map(|c| rgb.pixels().map(|p| f64::from(p.0[c]) / 255.0).collect())
-            .collect()
+    let bytes: Vec<u8> = if colour {
+        img.to_rgb8().into_raw()
     } else {
-        vec![
-            img.to_luma8()
-                .iter()
-                .map(|&v| f64::from(v) / 255.0)
-                .collect(),
-        ]
+        img.to_luma8().into_raw()
     };
+    let nc = if colour { 3 } else { 1 };
     // The channels the dark channel looks at.
-    let used: Vec<usize> = match (colour, underwater) {
-        (false, _) => vec![0],
-        (true, false) => vec![0, 1, 2],
-        (true, true) => vec![1, 2],
+    let used: &[usize] = match (colour, underwater) {
+        (false, _) => &[0],
+        (true, false) => &[0, 1, 2],
+        (true, true) => &[1, 2],
     };
     let r = params.patch as usize / 2;
-    let pixel_min = |scale: &dyn Fn(usize) -> f64| -> Vec<f64> {
-        (0..w * h)
-            .map(|k| {
+    // Each pixel's minimum over the used channels, each divided by `scale` (levels / 255).
+    let pixel_min = |scale: [f32; 3]| -> Vec<f32> {
+        let inv = scale.map(|s| 1.0 / (255.0 * s));
+        bytes
+            .par_chunks_exact(nc)
+            .map(|px| {
                 used.iter()
-                    .map(|&c| channels[c][k] / scale(c))
-                    .fold(f64::INFINITY, f64::min)
+                    .map(|&c| f32::from(px[c]) * inv[c])
+                    .fold(f32::INFINITY, f32::min)
             })
             .collect()
     };
-    let dark = min_filter(&pixel_min(&|_| 1.0), w, h, r);
-    // The veiling light: the brightest (in the used channels) of the dark channel's top pixels.
+    let dark = min_filter(&pixel_min([1.0; 3]), w, h, r);
+    // The veiling light: among the dark channel's brightest `bright_fraction` (every pixel
+    // at or above the value of that rank), the brightest in the used channels.
     let count = ((params.bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
-    let mut order: Vec<usize> = (0..w * h).collect();
-    order.select_nth_unstable_by(count - 1, |&a, &b| dark[b].total_cmp(&dark[a]));
-    let brightest = order[..count]
-        .iter()
-        .copied()
-        .max_by(|&a, &b| {
-            let sum = |k: usize| used.iter().map(|&c| channels[c][k]).sum::<f64>();
-            sum(a).total_cmp(&sum(b))
-        })
+    let mut values = dark.clone();
+    let (_, &mut threshold, _) = values.select_nth_unstable_by(count - 1, |a, b| b.total_cmp(a));
+    let sum = |k: usize| {
+        used.iter()
+            .map(|&c| u32::from(bytes[k * nc + c]))
+            .sum::<u32>()
+    };
+    let brightest = (0..w * h)
+        .filter(|&k| dark[k] >= threshold)
+        .max_by_key(|&k| (sum(k), std::cmp::Reverse(k)))
         .unwrap_or(0);
-    let veil: Vec<f64> = channels.iter().map(|ch| ch[brightest].max(1e-3)).collect();
-    let normalised_dark = min_filter(&pixel_min(&|c| veil[c]), w, h, r);
-    let raw_t: Vec<f64> = normalised_dark
+    let veil: [f32; 3] = std::array::from_fn(|c| {
+        (f32::from(bytes[brightest * nc + c.min(nc - 1)]) / 255.0).max(1e-3)
+    });
+    let omega = params.omega as f32;
+    let raw_t: Vec<f32> = min_filter(&pixel_min(veil), w, h, r)
         .iter()
-        .map(|d| 1.0 - params.omega * d)
+        .map(|d| 1.0 - omega * d)
         .collect();
     let t = if params.guided_radius > 0 {
-        let guide: Vec<f64> = if colour {
-            (0..w * h)
-                .map(|k| 0.299 * channels[0][k] + 0.587 * channels[1][k] + 0.114 * channels[2][k])
-                .collect()
-        } else {
-            channels[0].clone()
-        };
-        guided_filter(
+        let guide: Vec<f32> = bytes
+            .par_chunks_exact(nc)
+            .map(|px| {
+                if colour {
+                    (0.299 * f32::from(px[0]) + 0.587 * f32::from(px[1]) + 0.114 * f32::from(px[2]))
+                        / 255.0
+                } else {
+                    f32::from(px[0]) / 255.0
+                }
+            })
+            .collect();
+        fast_guided_filter(
             &guide,
             &raw_t,
             w,
             h,
             params.guided_radius as usize,
             params.guided_eps,
+            params.guided_subsample as usize,
         )
     } else {
         raw_t
     };
-    let recover = |c: usize, k: usize| -> u8 {
-        let j = (channels[c][k] - veil[c]) / t[k].max(params.t0) + veil[c];
-        (j * 255.0).round().clamp(0.0, 255.0) as u8
-    };
+    // J = (I - A) / max(t, t0) + A, per sample.
+    let t0 = params.t0 as f32;
+    let mut out = vec![0u8; w * h * nc];
+    out.par_chunks_mut(w * nc)
+        .zip(bytes.par_chunks(w * nc))
+        .zip(t.par_chunks(w))
+        .for_each(|((o, src), t)| {
+            for ((op, sp), &tk) in o.chunks_exact_mut(nc).zip(src.chunks_exact(nc)).zip(t) {
+                let inv = 1.0 / tk.max(t0);
+                for c in 0..nc {
+                    let a = veil[c] * 255.0;
+                    op[c] = super::round_to_level((f32::from(sp[c]) - a) * inv + a);
+                }
+            }
+        });
     if colour {
-        let out: Vec<u8> = (0..w * h)
-            .flat_map(|k| [recover(0, k), recover(1, k), recover(2, k)])
-            .collect();
         RgbImage::from_raw(w as u32, h as u32, out).map_or_else(|| img.clone(), Into::into)
     } else {
-        let out: Vec<u8> = (0..w * h).map(|k| recover(0, k)).collect();
         GrayImage::from_raw(w as u32, h as u32, out).map_or_else(|| img.clone(), Into::into)
     }
 }
@@ -271,8 +376,9 @@ mod tests {
     fn min_and_box_filters_equal_their_definitions() {
         let (w, h) = (23, 17);
         let p = plane(w, h);
+        let p32: Vec<f32> = p.iter().map(|&v| v as f32).collect();
         for r in [0, 1, 3, 12] {
-            let (fast_min, fast_mean) = (min_filter(&p, w, h, r), box_mean(&p, w, h, r));
+            let (fast_min, fast_mean) = (min_filter(&p32, w, h, r), box_mean(&p, w, h, r));
             for y in 0..h {
                 for x in 0..w {
                     let (mut m, mut s, mut n) = (f64::INFINITY, 0.0, 0);
@@ -283,7 +389,7 @@ mod tests {
                             n += 1;
                         }
                     }
-                    assert_eq!(fast_min[y * w + x], m, "r {r} ({x}, {y})");
+                    assert_eq!(fast_min[y * w + x], m as f32, "r {r} ({x}, {y})");
                     assert!((fast_mean[y * w + x] - s / n as f64).abs() < 1e-12);
                 }
             }
@@ -301,6 +407,47 @@ mod tests {
         let c = vec![0.3; w * h];
         let q = guided_filter(&g, &c, w, h, 4, 1e-3);
         assert!(q.iter().all(|v| (v - 0.3).abs() < 1e-12));
+    }
+
+    /// The fast guided filter with no subsampling is the guided filter; with subsampling it
+    /// stays close to it on a smooth input (a transmission-like ramp with a step) and exact on
+    /// constants; sizes that the factor does not divide work.
+    #[test]
+    fn fast_guided_filter_against_the_full_one() {
+        for (w, h) in [(64, 48), (67, 45)] {
+            let g = plane(w, h);
+            let p: Vec<f64> = (0..w * h)
+                .map(|k| {
+                    0.3 + 0.4 * (k % w) as f64 / w as f64 + if k / w > h / 2 { 0.1 } else { 0.0 }
+                })
+                .collect();
+            let (g32, p32): (Vec<f32>, Vec<f32>) = (
+                g.iter().map(|&v| v as f32).collect(),
+                p.iter().map(|&v| v as f32).collect(),
+            );
+            let full = guided_filter(&g, &p, w, h, 8, 1e-3);
+            let same = fast_guided_filter(&g32, &p32, w, h, 8, 1e-3, 1);
+            let worst = full
+                .iter()
+                .zip(&same)
+                .map(|(a, b)| (a - f64::from(*b)).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-5, "{w}x{h}: s = 1 off by {worst}");
+            let fast = fast_guided_filter(&g32, &p32, w, h, 8, 1e-3, 4);
+            let mean_err = full
+                .iter()
+                .zip(&fast)
+                .map(|(a, b)| (a - f64::from(*b)).abs())
+                .sum::<f64>()
+                / (w * h) as f64;
+            assert!(
+                mean_err < 0.02,
+                "{w}x{h}: s = 4 off by {mean_err} on average"
+            );
+            let c = vec![0.3_f32; w * h];
+            let q = fast_guided_filter(&g32, &c, w, h, 8, 1e-3, 4);
+            assert!(q.iter().all(|v| (v - 0.3).abs() < 1e-5));
+        }
     }
 
     /// A scene `J` behind a known haze: uniform transmission 0.6 and veiling light
