@@ -5,8 +5,9 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use reefmap::enhance::{
-    AdaptiveMedianParams, ClaheParams, DcpParams, MedianParams, adaptive_median, clahe_gray,
-    dehaze, median, psnr, ssim,
+    AdaptiveMedianParams, ClaheParams, DcpParams, EnhanceParams, MedianParams, Method,
+    adaptive_median, clahe, clahe_gray, dehaze, enhance as run_method, mean_gradient, median, psnr,
+    ssim, uciqe, uiqm,
 };
 use reefmap::sim::pair::ideal_pair;
 
@@ -31,6 +32,21 @@ fn enhance(c: &mut Criterion) {
         let v = pair.left.get_pixel(x, y).0[0];
         image::Rgb([v / 3, v / 2 + 60, v / 2 + 90])
     }));
+    group.bench_function("clahe/rgb/640x480", |b| {
+        b.iter(|| clahe(&rgb, &ClaheParams::default()))
+    });
+    for m in [
+        Method::GrayWorld,
+        Method::WhitePatchP99,
+        Method::HistEq,
+        Method::HistEqHsv,
+        Method::HistEqYcbcr,
+        Method::HueGain,
+    ] {
+        group.bench_function(format!("{m}/rgb/640x480"), |b| {
+            b.iter(|| run_method(&rgb, m, &EnhanceParams::default()))
+        });
+    }
     for (name, img) in [("gray", &gray), ("rgb", &rgb)] {
         for (method, underwater) in [("dcp", false), ("udcp", true)] {
             group.bench_function(format!("{method}/{name}/640x480"), |b| {
@@ -43,8 +59,13 @@ fn enhance(c: &mut Criterion) {
         image::DynamicImage::ImageLuma8(pair.right.clone()),
     );
     group.bench_function("psnr/gray/640x480", |b| b.iter(|| psnr(&a, &b2)));
+    group.bench_function("mean_gradient/rgb/640x480", |b| {
+        b.iter(|| mean_gradient(&rgb))
+    });
+    group.bench_function("uciqe/rgb/640x480", |b| b.iter(|| uciqe(&rgb)));
     group.sample_size(10);
     group.bench_function("ssim/gray/640x480", |b| b.iter(|| ssim(&a, &b2)));
+    group.bench_function("uiqm/rgb/640x480", |b| b.iter(|| uiqm(&rgb)));
     group.finish();
 }
 

@@ -291,8 +291,8 @@ mod tests {
         let mut worst = 0;
         let mut differ = 0;
         for (k, p) in expected.pixels().enumerate() {
-            for c in 0..3 {
-                let d = ours[c][k].abs_diff(p.0[c]);
+            for (plane, &v) in ours.iter().zip(&p.0) {
+                let d = plane[k].abs_diff(v);
                 worst = worst.max(d);
                 differ += usize::from(d > 0);
             }

@@ -240,8 +240,10 @@ mod tests {
             enhance(img, Method::Median, &p),
             Err(EnhanceError::Median(_))
         ));
-        let mut p = EnhanceParams::default();
-        p.white_patch_percentile = 0.0;
+        let p = EnhanceParams {
+            white_patch_percentile: 0.0,
+            ..EnhanceParams::default()
+        };
         assert!(enhance(img, Method::WhitePatchP99, &p).is_err());
     }
 }
