@@ -3,11 +3,14 @@
 //!
 //! - [`features`]: corner detection with spatial bucketing so the whole image is used.
 //! - [`klt`]: image pyramids and the tracker; one [`klt::Track`] per tracked point.
+//! - [`orb`]: ORB features (FAST-9, Harris, pyramid, steered BRIEF) and Hamming matching, for
+//!   the feature-matching study and, later, relocalisation and loop closure.
 //!
 //! Pixel centres are at integer coordinates (OpenCV's convention), as everywhere in reefmap.
 
 pub mod features;
 pub mod klt;
+pub mod orb;
 
 /// A float gray image (values 0-255), row-major.
 #[derive(Debug, Clone, PartialEq)]
