@@ -21,12 +21,17 @@
 //! (see [`formats`]), not integer nanoseconds, so that association agrees with evo at the
 //! `max_diff` boundary.
 //!
+//! [`matching`] is the feature-matching study of the monocular path (ORB matches between frames
+//! `k` and `k + 20`, `k + 30` after an enhancement, with the matching error rate against a
+//! simulated dive's true geometry).
+//!
 //! Limits: no interpolation between poses (evo has none either), no time offset, RPE by
 //! frame count only (not by travelled distance).
 
 pub mod align;
 pub mod associate;
 pub mod formats;
+pub mod matching;
 pub mod metrics;
 
 use serde::Serialize;

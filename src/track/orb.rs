@@ -284,8 +284,8 @@ fn circle_steps(w: usize) -> [isize; 16] {
 /// FAST-9 score of the pixel at index `i` (at least 3 px from every edge): the maximum over
 /// the 16 arcs of 9 contiguous circle pixels of the arc's smallest difference to the centre,
 /// brighter or darker, whichever is larger (a corner at `t` iff the score is above `t`).
-/// `None` when the pixel cannot be a corner at `min_t` (quick test on the 4 compass pixels: an
-/// arc of 9 holds at least 2 of them).
+/// `None` when the pixel is no corner at `min_t` (first a quick test on the 4 compass pixels:
+/// an arc of 9 holds at least 2 of them; then the arcs of the brighter and darker masks).
 #[inline]
 fn fast_score(px: &[u8], i: usize, steps: &[isize; 16], min_t: i16) -> Option<i16> {
     let p = i16::from(px[i]);
@@ -297,6 +297,21 @@ fn fast_score(px: &[u8], i: usize, steps: &[isize; 16], min_t: i16) -> Option<i1
         return None;
     }
     let d: [i16; 16] = std::array::from_fn(v);
+    // Is it a corner at min_t at all? 9 contiguous bits of the brighter or darker mask (the
+    // masks doubled to 32 bits so that arcs may wrap); most pixels that pass the compass test
+    // are not, and skip the score.
+    let (mut bright_mask, mut dark_mask) = (0u32, 0u32);
+    for (k, &dk) in d.iter().enumerate() {
+        bright_mask |= u32::from(dk > min_t) << k;
+        dark_mask |= u32::from(dk < -min_t) << k;
+    }
+    let has_arc = |mask: u32| {
+        let m = mask | (mask << 16);
+        (1..9).fold(m, |r, k| r & (m >> k)) != 0
+    };
+    if !has_arc(bright_mask) && !has_arc(dark_mask) {
+        return None;
+    }
     let mut best_bright = i16::MIN;
     let mut best_dark = i16::MIN;
     for start in 0..16 {
@@ -410,25 +425,26 @@ fn gaussian_blur(src: &Plane) -> Plane {
     let k = gaussian_kernel();
     let (w, h) = (src.w, src.h);
     let mut tmp = vec![0.0f32; w * h];
+    let mut padded = vec![0.0f32; w + 6];
     for y in 0..h {
         let row = &src.px[y * w..(y + 1) * w];
-        for x in 0..w {
-            let mut s = 0.0f32;
-            for (j, kj) in k.iter().enumerate() {
-                s += kj * f32::from(row[reflect101(x as isize + j as isize - 3, w)]);
-            }
-            tmp[y * w + x] = s;
+        for (i, p) in padded.iter_mut().enumerate() {
+            *p = f32::from(row[reflect101(i as isize - 3, w)]);
+        }
+        for (x, out) in tmp[y * w..(y + 1) * w].iter_mut().enumerate() {
+            let win = &padded[x..x + 7];
+            *out = k.iter().zip(win).map(|(a, b)| a * b).sum();
         }
     }
     let mut px = vec![0u8; w * h];
     for y in 0..h {
-        let rows: [usize; 7] = std::array::from_fn(|j| reflect101(y as isize + j as isize - 3, h));
-        for x in 0..w {
-            let mut s = 0.0f32;
-            for (j, kj) in k.iter().enumerate() {
-                s += kj * tmp[rows[j] * w + x];
-            }
-            px[y * w + x] = (s + 0.5).clamp(0.0, 255.0) as u8;
+        let rows: [&[f32]; 7] = std::array::from_fn(|j| {
+            let r = reflect101(y as isize + j as isize - 3, h);
+            &tmp[r * w..(r + 1) * w]
+        });
+        for (x, out) in px[y * w..(y + 1) * w].iter_mut().enumerate() {
+            let s: f32 = k.iter().zip(&rows).map(|(a, row)| a * row[x]).sum();
+            *out = (s + 0.5).clamp(0.0, 255.0) as u8;
         }
     }
     Plane { w, h, px }
