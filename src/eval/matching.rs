@@ -33,15 +33,21 @@
 //! (or there is no calibration to go with them), the study fails: a silently skipped check
 //! would look like a clean one. A frame's pose is the one stamped within 1 ms of its image.
 //!
-//! # What the error rate includes, and its floor
+//! # What the error rate includes
 //!
 //! Matches on things that move (fish, marine snow) are errors: the ray goes through them to
 //! the seabed behind. Occlusion is not modelled (a point hidden in frame `k + d` has no true
 //! match, so matching it is an error either way). Keypoints sit on their pyramid level's
-//! integer grid (no sub-pixel refinement), `1.2^l / 2` level-0 px from the true corner at
-//! worst, so features of the coarsest levels (level 7: 1.8 px in each image) can miss a 3 px
-//! bound with a correct match: the floor of the error rate on an exact simulation is a few
-//! per cent, not zero (the tests measure it).
+//! integer grid (no sub-pixel refinement), up to `1.2^l / 2` level-0 px per axis from the
+//! corner, so a correct match of the coarsest levels (level 7: 1.8 px in each image) can miss
+//! the 3 px bound. The ratio test is the only filter (no geometric verification), as in the
+//! papers' measure, so on the simulated dives most errors are plain mismatches: the tests'
+//! dive has error rates of 0.52 and 0.73 at 0.5 s and 1 s apart, with a median error of 4 px
+//! but an upper quartile of 56 px (why was not measured; a likely cause: the diver's lamp
+//! moves with the camera, so the reef's shading changes from frame to frame). OpenCV 5.1's ORB
+//! (`ORB_create(1000)`, the same ratio test), checked by this same code on the same 1024x768
+//! dive, has error rates within a few points of reefmap's (0.63 and 0.89 against 0.69 and
+//! 0.88 at 20 and 30 frames), with fewer matches.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -607,10 +613,11 @@ mod tests {
         // Measured on this dive (480x270, 500 features, 0.5 s and 1 s apart): success 1.0 and
         // 0.8, 78 and 54 matches a pair, error rates 0.52 and 0.73. The errors are mismatches,
         // not rounding: their median is 4 px but their upper quartile 56 px, and they have a
-        // larger mean Hamming distance (28-38 bits) than the matches within 3 px (15-21 bits);
-        // the lamp moves with the diver, so the shading of the reef changes between frames,
-        // and the ratio test alone (no geometric check) keeps many of them. The bounds leave
-        // room for small changes of the detector, not for a broken check.
+        // larger mean Hamming distance (28-38 bits) than the matches within 3 px (15-21 bits)
+        // (a likely cause, not measured: the lamp moves with the diver, so the shading of the
+        // reef changes between frames), and the ratio test alone (no geometric check) keeps
+        // many of them. The bounds leave room for small changes of the detector, not for a
+        // broken check.
         let (short, long) = (&result.intervals[0], &result.intervals[1]);
         assert!(
             short.success_rate >= 0.9 && long.success_rate >= 0.7,

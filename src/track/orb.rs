@@ -285,15 +285,17 @@ fn circle_steps(w: usize) -> [isize; 16] {
 /// the 16 arcs of 9 contiguous circle pixels of the arc's smallest difference to the centre,
 /// brighter or darker, whichever is larger (a corner at `t` iff the score is above `t`).
 /// `None` when the pixel is no corner at `min_t` (first a quick test on the 4 compass pixels:
-/// an arc of 9 holds at least 2 of them; then the arcs of the brighter and darker masks).
+/// an arc of 9 holds one of every two opposite pixels; then the arcs of the brighter and
+/// darker masks).
 #[inline]
 fn fast_score(px: &[u8], i: usize, steps: &[isize; 16], min_t: i16) -> Option<i16> {
     let p = i16::from(px[i]);
     let v = |k: usize| i16::from(px[(i as isize + steps[k]) as usize]) - p;
-    let compass = [v(0), v(4), v(8), v(12)];
-    let bright = compass.iter().filter(|&&d| d > min_t).count();
-    let dark = compass.iter().filter(|&&d| d < -min_t).count();
-    if bright < 2 && dark < 2 {
+    // An arc of 9 of the 16 holds one of every two opposite pixels (k and k + 8).
+    let (c0, c4, c8, c12) = (v(0), v(4), v(8), v(12));
+    let bright = (c0 > min_t || c8 > min_t) && (c4 > min_t || c12 > min_t);
+    let dark = (c0 < -min_t || c8 < -min_t) && (c4 < -min_t || c12 < -min_t);
+    if !bright && !dark {
         return None;
     }
     let d: [i16; 16] = std::array::from_fn(v);
