@@ -167,6 +167,41 @@ pub fn guided_filter(guide: &[f64], p: &[f64], w: usize, h: usize, r: usize, eps
     (0..w * h).map(|k| ma[k] * guide[k] + mb[k]).collect()
 }
 
+/// Steps 1 and 2: the veiling light of `w x h` planes `channels` (values in [0, 1]) whose
+/// dark channel (a `patch`-sided square) looks at the channels `used`: among the brightest
+/// `bright_fraction` of the dark channel (at least one pixel), the colour of the pixel whose
+/// `used` channels sum highest; every channel at least 1e-3. Shared with
+/// [`super::hazelines`].
+pub(crate) fn veiling_light(
+    channels: &[Vec<f64>],
+    used: &[usize],
+    w: usize,
+    h: usize,
+    patch: u32,
+    bright_fraction: f64,
+) -> Vec<f64> {
+    let pixel_min: Vec<f64> = (0..w * h)
+        .map(|k| {
+            used.iter()
+                .map(|&c| channels[c][k])
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    let dark = min_filter(&pixel_min, w, h, patch as usize / 2);
+    let count = ((bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
+    let mut order: Vec<usize> = (0..w * h).collect();
+    order.select_nth_unstable_by(count - 1, |&a, &b| dark[b].total_cmp(&dark[a]));
+    let brightest = order[..count]
+        .iter()
+        .copied()
+        .max_by(|&a, &b| {
+            let sum = |k: usize| used.iter().map(|&c| channels[c][k]).sum::<f64>();
+            sum(a).total_cmp(&sum(b))
+        })
+        .unwrap_or(0);
+    channels.iter().map(|ch| ch[brightest].max(1e-3)).collect()
+}
+
 /// Dehaze `img` by the dark channel prior; `underwater` leaves red out of the dark channel
 /// (UDCP). Gray images use their one channel.
 pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> DynamicImage {
@@ -204,20 +239,7 @@ pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> Dynam
             })
             .collect()
     };
-    let dark = min_filter(&pixel_min(&|_| 1.0), w, h, r);
-    // The veiling light: the brightest (in the used channels) of the dark channel's top pixels.
-    let count = ((params.bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
-    let mut order: Vec<usize> = (0..w * h).collect();
-    order.select_nth_unstable_by(count - 1, |&a, &b| dark[b].total_cmp(&dark[a]));
-    let brightest = order[..count]
-        .iter()
-        .copied()
-        .max_by(|&a, &b| {
-            let sum = |k: usize| used.iter().map(|&c| channels[c][k]).sum::<f64>();
-            sum(a).total_cmp(&sum(b))
-        })
-        .unwrap_or(0);
-    let veil: Vec<f64> = channels.iter().map(|ch| ch[brightest].max(1e-3)).collect();
+    let veil = veiling_light(&channels, &used, w, h, params.patch, params.bright_fraction);
     let normalised_dark = min_filter(&pixel_min(&|c| veil[c]), w, h, r);
     let raw_t: Vec<f64> = normalised_dark
         .iter()

@@ -9,6 +9,8 @@
 //! - [`clahe`]: contrast-limited adaptive histogram equalisation as OpenCV's
 //!   `createCLAHE(clipLimit, tileGridSize)->apply` computes it (gray images so far);
 //! - [`dcp`]: dark channel prior dehazing with guided filtering, and its underwater variant;
+//! - [`hazelines`]: haze-lines (non-local) dehazing, a weighted-least-squares transmission,
+//!   and its underwater variant choosing among Jerlov water types;
 //! - [`histeq`]: histogram equalisation per RGB channel, on V of HSV and on Y of YCbCr;
 //! - [`median`]: the square median (`medianBlur`) and the adaptive median filter;
 //! - [`metrics`]: PSNR and SSIM as scikit-image computes them.
@@ -20,6 +22,7 @@
 pub mod balance;
 pub mod clahe;
 pub mod dcp;
+pub mod hazelines;
 pub mod histeq;
 pub mod median;
 pub mod metrics;
@@ -27,6 +30,7 @@ pub mod metrics;
 pub use balance::{Balance, white_balance};
 pub use clahe::{ClaheParams, clahe_gray};
 pub use dcp::{DcpParams, dehaze};
+pub use hazelines::{HazeLinesError, HazeLinesParams, haze_lines};
 pub use histeq::{HistEq, hist_eq};
 pub use median::{AdaptiveMedianParams, MedianError, MedianParams, adaptive_median, median};
 pub use metrics::{MetricsError, psnr, ssim};
