@@ -5,8 +5,8 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use reefmap::enhance::{
-    AdaptiveMedianParams, ClaheParams, DcpParams, MedianParams, adaptive_median, clahe_gray,
-    dehaze, median, psnr, ssim,
+    AdaptiveMedianParams, ClaheParams, DcpParams, HazeLinesParams, MedianParams, adaptive_median,
+    clahe_gray, dehaze, haze_lines, median, psnr, ssim,
 };
 use reefmap::sim::pair::ideal_pair;
 
@@ -38,6 +38,19 @@ fn enhance(c: &mut Criterion) {
             });
         }
     }
+    // Haze-lines: seconds per call, so few samples.
+    group.sample_size(10);
+    for (name, img) in [("gray", &gray), ("rgb", &rgb)] {
+        for (method, underwater) in [("hazelines", false), ("hazelines_uw", true)] {
+            if name == "gray" && underwater {
+                continue; // the same as hazelines on gray
+            }
+            group.bench_function(format!("{method}/{name}/640x480"), |b| {
+                b.iter(|| haze_lines(img, &HazeLinesParams::default(), underwater))
+            });
+        }
+    }
+    group.sample_size(30);
     let (a, b2) = (
         image::DynamicImage::ImageLuma8(pair.left.clone()),
         image::DynamicImage::ImageLuma8(pair.right.clone()),

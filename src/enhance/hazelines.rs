@@ -420,7 +420,7 @@ impl Level {
     fn apply(&self, v: &[f64], out: &mut [f64]) {
         let (w, h) = (self.w, self.h);
         let (weight, ex, ey) = (&self.weight, &self.ex, &self.ey);
-        out.par_chunks_mut(w).enumerate().for_each(|(y, o)| {
+        let row = |(y, o): (usize, &mut [f64])| {
             for (x, ok) in o.iter_mut().enumerate() {
                 let k = y * w + x;
                 let mut s = weight[k] * v[k];
@@ -438,7 +438,12 @@ impl Level {
                 }
                 *ok = s;
             }
-        });
+        };
+        if w * h >= PARALLEL_MIN {
+            out.par_chunks_mut(w).enumerate().for_each(row);
+        } else {
+            out.chunks_mut(w).enumerate().for_each(row);
+        }
     }
 
     /// The Galerkin coarse operator `P^T (W + L) P` of the 2x2 aggregates (`P` constant on
@@ -468,9 +473,42 @@ impl Level {
     /// The residual restricted to the next level (`P^T r`: sums over the aggregates).
     fn restrict(&self, r: &[f64], cw: usize, out: &mut [f64]) {
         out.iter_mut().for_each(|v| *v = 0.0);
-        for (k, &v) in r.iter().enumerate() {
-            let (x, y) = (k % self.w, k / self.w);
-            out[(y / 2) * cw + x / 2] += v;
+        for (y, row) in r.chunks_exact(self.w).enumerate() {
+            let o = &mut out[(y / 2) * cw..(y / 2 + 1) * cw];
+            for (x, &v) in row.iter().enumerate() {
+                o[x / 2] += v;
+            }
+        }
+    }
+
+    /// `z += P zc`: each aggregate's correction added to its pixels.
+    fn prolong_add(&self, zc: &[f64], cw: usize, z: &mut [f64]) {
+        for (y, row) in z.chunks_exact_mut(self.w).enumerate() {
+            let c = &zc[(y / 2) * cw..(y / 2 + 1) * cw];
+            for (x, v) in row.iter_mut().enumerate() {
+                *v += c[x / 2];
+            }
+        }
+    }
+
+    /// `sweeps` damped Jacobi sweeps on `A z = r` (`az` scratch).
+    fn smooth(&self, r: &[f64], z: &mut [f64], az: &mut [f64], sweeps: usize) {
+        for _ in 0..sweeps {
+            self.apply(z, az);
+            let step = |((zk, &rk), (&ak, &dk)): ((&mut f64, &f64), (&f64, &f64))| {
+                *zk += OMEGA * (rk - ak) / dk;
+            };
+            if z.len() >= PARALLEL_MIN {
+                z.par_iter_mut()
+                    .zip(r.par_iter())
+                    .zip(az.par_iter().zip(self.diag.par_iter()))
+                    .for_each(step);
+            } else {
+                z.iter_mut()
+                    .zip(r)
+                    .zip(az.iter().zip(&self.diag))
+                    .for_each(step);
+            }
         }
     }
 }
@@ -486,6 +524,8 @@ struct Multigrid {
 const COARSEST: usize = 256;
 const SWEEPS: usize = 2;
 const OMEGA: f64 = 2.0 / 3.0;
+/// Unknowns from which a level's sweeps run in parallel (rayon's overhead dominates below).
+const PARALLEL_MIN: usize = 1 << 16;
 
 impl Multigrid {
     fn new(fine: Level) -> Self {
@@ -533,26 +573,15 @@ impl Multigrid {
         }
         let mut z = vec![0.0; n];
         let mut az = vec![0.0; n];
-        let smooth = |z: &mut Vec<f64>, az: &mut Vec<f64>| {
-            for _ in 0..SWEEPS {
-                level.apply(z, az);
-                z.par_iter_mut().enumerate().for_each(|(k, zk)| {
-                    *zk += OMEGA * (r[k] - az[k]) / level.diag[k];
-                });
-            }
-        };
-        smooth(&mut z, &mut az);
+        level.smooth(r, &mut z, &mut az, SWEEPS);
         level.apply(&z, &mut az);
-        let residual: Vec<f64> = r.iter().zip(&az).map(|(r, a)| r - a).collect();
+        az.iter_mut().zip(r).for_each(|(a, &rk)| *a = rk - *a);
         let coarse = &self.levels[l + 1];
         let mut rc = vec![0.0; coarse.w * coarse.h];
-        level.restrict(&residual, coarse.w, &mut rc);
+        level.restrict(&az, coarse.w, &mut rc);
         let zc = self.v_cycle(l + 1, &rc);
-        z.par_iter_mut().enumerate().for_each(|(k, zk)| {
-            let (x, y) = (k % level.w, k / level.w);
-            *zk += zc[(y / 2) * coarse.w + x / 2];
-        });
-        smooth(&mut z, &mut az);
+        level.prolong_add(&zc, coarse.w, &mut z);
+        level.smooth(r, &mut z, &mut az, SWEEPS);
         z
     }
 }
