@@ -58,8 +58,9 @@
 //! Solonenko & Mobley, "Inherent optical properties of Jerlov water types", Applied Optics
 //! 2015), chosen by the gray-world criterion: the restored image whose three channel means
 //! differ least (their standard deviation). Simplifications, all for speed or missing parts:
-//! the criterion looks at every pixel (the code leaves out the texture-less water region and
-//! drops types whose transmission differs by less than 0.1 between objects and water); each
+//! the criterion looks at the half of the pixels farthest from `A` in RGB (the code leaves out
+//! the texture-less water region found by a structured edge detector, and drops types whose
+//! transmission differs by less than 0.1 between objects and water); each
 //! candidate type is restored with the code's own regulariser, the guided filter (radius 30,
 //! epsilon 1e-3; here with the gray guide of [`super::dcp`] instead of the colour one), and the
 //! chosen type's transmission is then recomputed by the weighted least squares of step 4.
@@ -787,10 +788,19 @@ fn underwater_initial(
 }
 
 /// The standard deviation (N - 1) of the channels' means: 0 for a gray-world image.
-fn gray_world_deviation(channels: &[Vec<f64>]) -> f64 {
+/// Over the pixels of `mask` (a stand-in for the code's non-water map).
+fn gray_world_deviation(channels: &[Vec<f64>], mask: &[bool]) -> f64 {
+    let count = mask.iter().filter(|&&m| m).count().max(1) as f64;
     let means: Vec<f64> = channels
         .iter()
-        .map(|c| c.iter().sum::<f64>() / c.len().max(1) as f64)
+        .map(|c| {
+            c.iter()
+                .zip(mask)
+                .filter(|(_, m)| **m)
+                .map(|(v, _)| v)
+                .sum::<f64>()
+                / count
+        })
         .collect();
     let m = means.iter().sum::<f64>() / means.len() as f64;
     (means.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (means.len() - 1).max(1) as f64).sqrt()
@@ -898,6 +908,13 @@ pub fn haze_lines_with_transmission(
     let points = sphere_points(p.sphere_points);
     let (mut restored, t, solve, water_type) = if underwater {
         // Each water type regularised by the guided filter, judged by the gray world.
+        // Not water: the half of the pixels farthest from the veil (in RGB).
+        let distance: Vec<f64> = (0..w * h)
+            .map(|k| (0..3).map(|c| (channels[c][k] - veil[c]).powi(2)).sum())
+            .collect();
+        let mut sorted = distance.clone();
+        let median = *sorted.select_nth_unstable_by(w * h / 2, f64::total_cmp).1;
+        let not_water: Vec<bool> = distance.iter().map(|&d| d >= median).collect();
         let mut best: Option<(f64, usize)> = None;
         for (i, &(_, beta_br, beta_bg)) in WATER_TYPES.iter().enumerate() {
             let (t, _) = underwater_initial(&channels, &veil, beta_br, beta_bg, &points, p);
@@ -911,7 +928,7 @@ pub fn haze_lines_with_transmission(
             );
             let mut out = restore_underwater(&channels, &veil, &t, beta_br, beta_bg, p.t_min);
             stretch(&mut out, p.stretch);
-            let dev = gray_world_deviation(&out);
+            let dev = gray_world_deviation(&out, &not_water);
             if best.is_none_or(|(d, _)| dev < d) {
                 best = Some((dev, i));
             }
