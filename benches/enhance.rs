@@ -5,9 +5,9 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use reefmap::enhance::{
-    AdaptiveMedianParams, ClaheParams, DcpParams, EnhanceParams, MedianParams, Method,
-    adaptive_median, clahe, clahe_gray, dehaze, enhance as run_method, mean_gradient, median, psnr,
-    ssim, uciqe, uiqm,
+    AdaptiveMedianParams, ClaheParams, DcpParams, EnhanceParams, HazeLinesParams, MedianParams,
+    Method, adaptive_median, clahe, clahe_gray, dehaze, enhance as run_method, haze_lines,
+    mean_gradient, median, psnr, ssim, uciqe, uiqm,
 };
 use reefmap::sim::pair::ideal_pair;
 
@@ -54,6 +54,19 @@ fn enhance(c: &mut Criterion) {
             });
         }
     }
+    // Haze-lines: seconds per call, so few samples.
+    group.sample_size(10);
+    for (name, img) in [("gray", &gray), ("rgb", &rgb)] {
+        for (method, underwater) in [("hazelines", false), ("hazelines_uw", true)] {
+            if name == "gray" && underwater {
+                continue; // the same as hazelines on gray
+            }
+            group.bench_function(format!("{method}/{name}/640x480"), |b| {
+                b.iter(|| haze_lines(img, &HazeLinesParams::default(), underwater))
+            });
+        }
+    }
+    group.sample_size(30);
     let (a, b2) = (
         image::DynamicImage::ImageLuma8(pair.left.clone()),
         image::DynamicImage::ImageLuma8(pair.right.clone()),

@@ -260,6 +260,42 @@ pub fn fast_guided_filter(
     q
 }
 
+/// Steps 1 and 2: the veiling light of `w x h` planes `channels` (values in [0, 1]) whose
+/// dark channel (a `patch`-sided square) looks at the channels `used`: among the brightest
+/// `bright_fraction` of the dark channel (at least one pixel), the colour of the pixel whose
+/// `used` channels sum highest; every channel at least 1e-3. Shared with
+/// [`super::hazelines`].
+pub(crate) fn veiling_light(
+    channels: &[Vec<f64>],
+    used: &[usize],
+    w: usize,
+    h: usize,
+    patch: u32,
+    bright_fraction: f64,
+) -> Vec<f64> {
+    let pixel_min: Vec<f32> = (0..w * h)
+        .map(|k| {
+            used.iter()
+                .map(|&c| channels[c][k] as f32)
+                .fold(f32::INFINITY, f32::min)
+        })
+        .collect();
+    let dark = min_filter(&pixel_min, w, h, patch as usize / 2);
+    // As `dehaze`: every pixel at or above the dark channel's value of that rank.
+    let count = ((bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
+    let mut values = dark.clone();
+    let (_, &mut threshold, _) = values.select_nth_unstable_by(count - 1, |a, b| b.total_cmp(a));
+    let sum = |k: usize| used.iter().map(|&c| channels[c][k]).sum::<f64>();
+    let brightest = (0..w * h)
+        .filter(|&k| dark[k] >= threshold)
+        .fold(None, |best: Option<usize>, k| match best {
+            Some(b) if sum(b) >= sum(k) => Some(b),
+            _ => Some(k),
+        })
+        .unwrap_or(0);
+    channels.iter().map(|ch| ch[brightest].max(1e-3)).collect()
+}
+
 /// Dehaze `img` by the dark channel prior; `underwater` leaves red out of the dark channel
 /// (UDCP). Gray images use their one channel.
 pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> DynamicImage {
