@@ -7,6 +7,11 @@
 //! `data/T.png` becomes `DIR/camN/T.png`. Each file is written atomically. `ms_per_image` is
 //! the time of the method alone (no decoding, encoding or scoring): the images are enhanced
 //! `--repeat` times each, and it is the median over those passes of a pass's mean per image.
+//!
+//! `reefmap enhance DIVE --study [--methods LIST] [--json]` runs the feature-matching study
+//! ([`crate::eval::matching`]) on camera 0 of a recording once per method: ORB matches between
+//! frames k and k+20, k+30, their success rate, mean count and, with a simulated dive's truth,
+//! the matching error rate. The methods default to all but the haze lines (seconds a frame).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -30,20 +35,33 @@ pub struct Args {
     /// An image, a folder of images, or a recording (EuRoC/ASL folder: every camera).
     pub input: PathBuf,
     /// The enhancement method.
-    #[arg(long, value_enum)]
-    pub method: Method,
+    #[arg(long, value_enum, required_unless_present = "study")]
+    pub method: Option<Method>,
     /// Output folder (created).
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "study")]
+    pub out: Option<PathBuf>,
     /// Folder of reference images, matched by name (file stem): adds PSNR and SSIM.
     #[arg(long)]
     pub reference: Option<PathBuf>,
     /// Enhance every image this many times; `ms_per_image` is the median pass.
     #[arg(long, default_value_t = 1)]
     pub repeat: usize,
+    /// Run the feature-matching study on a recording (camera 0) instead: one row per method.
+    #[arg(long, conflicts_with_all = ["method", "out", "reference"])]
+    pub study: bool,
+    /// The study's methods (comma-separated; default: all but haze-lines and haze-lines-uw).
+    #[arg(long, value_enum, value_delimiter = ',', requires = "study")]
+    pub methods: Vec<Method>,
     /// Print one JSON object (PRODUCT.md's keys, and each image's figures).
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct StudyRow {
+    method: Method,
+    #[serde(flatten)]
+    result: crate::eval::matching::StudyResult,
 }
 
 /// One input image and where its output goes.
@@ -192,13 +210,73 @@ fn median(mut values: Vec<f64>) -> f64 {
 
 impl Args {
     pub fn run(&self) -> anyhow::Result<()> {
+        if self.study {
+            return self.study();
+        }
+        let (Some(method), Some(out)) = (self.method, self.out.as_ref()) else {
+            return Err(bad_argument("--method and --out are needed (or --study)"));
+        };
+        self.enhance(method, out)
+    }
+
+    fn study(&self) -> anyhow::Result<()> {
+        use crate::eval::matching::{StudyError, StudyParams, matching_study};
+        let methods: Vec<Method> = if self.methods.is_empty() {
+            Method::ALL
+                .into_iter()
+                .filter(|m| !matches!(m, Method::HazeLines | Method::HazeLinesUw))
+                .collect()
+        } else {
+            self.methods.clone()
+        };
+        let params = EnhanceParams::default();
+        let mut rows = Vec::new();
+        for method in methods {
+            // Every method's parameters are the defaults, which run: an error here would be
+            // a defect, so it ends the run instead of passing images through.
+            let probe = image::DynamicImage::ImageLuma8(image::GrayImage::new(16, 16));
+            enhance(&probe, method, &params).map_err(bad_argument)?;
+            let run = |img: &image::DynamicImage| {
+                enhance(img, method, &params).unwrap_or_else(|_| img.clone())
+            };
+            let result = matching_study(&self.input, &run, &StudyParams::default()).map_err(
+                |e| match e {
+                    StudyError::BadParameter { .. } => bad_argument(e),
+                    other => bad_input(&self.input, other),
+                },
+            )?;
+            if !self.json {
+                let cells: Vec<String> = result
+                    .intervals
+                    .iter()
+                    .map(|i| {
+                        let err = i
+                            .error_rate
+                            .map_or_else(|| "-".to_string(), |e| format!("{:.3}", e));
+                        format!(
+                            "@{}: success {:.2}, {:.1} matches, errors {err}",
+                            i.interval, i.success_rate, i.mean_matches
+                        )
+                    })
+                    .collect();
+                println!("{method:>16}  {}", cells.join("  "));
+            }
+            rows.push(StudyRow { method, result });
+        }
+        if self.json {
+            println!("{}", serde_json::json!({ "study": rows }));
+        }
+        Ok(())
+    }
+
+    fn enhance(&self, method: Method, out: &Path) -> anyhow::Result<()> {
         if self.repeat == 0 {
             return Err(bad_argument("--repeat 0: at least 1"));
         }
-        if self.out.exists() && !self.out.is_dir() {
-            return Err(bad_input(&self.out, "exists and is not a folder"));
+        if out.exists() && !out.is_dir() {
+            return Err(bad_input(out, "exists and is not a folder"));
         }
-        let jobs = jobs(&self.input, &self.out)?;
+        let jobs = jobs(&self.input, out)?;
         let references = match &self.reference {
             Some(dir) if dir.is_dir() => Some((dir, folder_images(dir)?)),
             Some(dir) => return Err(bad_input(dir, "no such folder")),
@@ -223,7 +301,7 @@ impl Args {
             let mut times = Vec::with_capacity(self.repeat);
             for pass in &mut pass_ms {
                 let start = Instant::now();
-                let result = enhance(&img, self.method, &params).map_err(bad_argument)?;
+                let result = enhance(&img, method, &params).map_err(bad_argument)?;
                 let ms = start.elapsed().as_secs_f64() * 1e3;
                 *pass += ms;
                 times.push(ms);
@@ -267,7 +345,7 @@ impl Args {
         let n = scores.len();
         let scored = references.is_some();
         let report = Report {
-            method: self.method,
+            method,
             images: n,
             ms_per_image: median(pass_ms.iter().map(|t| t / n.max(1) as f64).collect()),
             repeat: self.repeat,
@@ -289,7 +367,7 @@ impl Args {
                 "{}: {} images into {} in {:.2} ms each{refs}; mean gradient {:.2}, UCIQE {:.4}, UIQM {:.3}",
                 report.method,
                 report.images,
-                self.out.display(),
+                out.display(),
                 report.ms_per_image,
                 report.mean_gradient,
                 report.uciqe,

@@ -7,8 +7,8 @@
 //! 1. the dark channel `D(x) = min over the patch around x of min over the channels of I`
 //!    (a 15x15 patch; channels: all for DCP, green and blue for UDCP, the one for gray);
 //! 2. the atmospheric (veiling) light `A`: among the brightest 0.1 % of `D` (at least one
-//!    pixel; every pixel at or above the value of that rank), the colour of the pixel whose
-//!    channels (those of step 1) sum highest (the first in row order among equals);
+//!    pixel; ties at the boundary taken in row order), the colour of the pixel whose channels
+//!    (those of step 1) sum highest (the first in row order among equals);
 //! 3. the transmission `t = 1 - omega * dark channel of I / A` (omega 0.95: a little haze
 //!    kept, for depth perception);
 //! 4. `t` refined by the guided filter with the image's gray level as the guide (radius 40 px,
@@ -260,6 +260,30 @@ pub fn fast_guided_filter(
     q
 }
 
+/// The `count` brightest pixels of the dark channel: every pixel above the value of rank
+/// `count`, then those at that value in row order until there are `count` (exactly `count`
+/// pixels, ties at the boundary broken by position, so the choice does not depend on the
+/// selection algorithm).
+fn brightest_pixels(dark: &[f32], count: usize) -> Vec<usize> {
+    let count = count.clamp(1, dark.len().max(1));
+    let mut values = dark.to_vec();
+    let (_, &mut threshold, _) = values.select_nth_unstable_by(count - 1, |a, b| b.total_cmp(a));
+    let above = dark.iter().filter(|&&d| d > threshold).count();
+    let mut ties = count - above.min(count);
+    (0..dark.len())
+        .filter(|&k| {
+            if dark[k] > threshold {
+                true
+            } else if dark[k] == threshold && ties > 0 {
+                ties -= 1;
+                true
+            } else {
+                false
+            }
+        })
+        .collect()
+}
+
 /// Steps 1 and 2: the veiling light of `w x h` planes `channels` (values in [0, 1]) whose
 /// dark channel (a `patch`-sided square) looks at the channels `used`: among the brightest
 /// `bright_fraction` of the dark channel (at least one pixel), the colour of the pixel whose
@@ -281,13 +305,10 @@ pub(crate) fn veiling_light(
         })
         .collect();
     let dark = min_filter(&pixel_min, w, h, patch as usize / 2);
-    // As `dehaze`: every pixel at or above the dark channel's value of that rank.
     let count = ((bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
-    let mut values = dark.clone();
-    let (_, &mut threshold, _) = values.select_nth_unstable_by(count - 1, |a, b| b.total_cmp(a));
     let sum = |k: usize| used.iter().map(|&c| channels[c][k]).sum::<f64>();
-    let brightest = (0..w * h)
-        .filter(|&k| dark[k] >= threshold)
+    let brightest = brightest_pixels(&dark, count)
+        .into_iter()
         .fold(None, |best: Option<usize>, k| match best {
             Some(b) if sum(b) >= sum(k) => Some(b),
             _ => Some(k),
@@ -330,18 +351,16 @@ pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> Dynam
             .collect()
     };
     let dark = min_filter(&pixel_min([1.0; 3]), w, h, r);
-    // The veiling light: among the dark channel's brightest `bright_fraction` (every pixel
-    // at or above the value of that rank), the brightest in the used channels.
+    // The veiling light: among the dark channel's brightest `bright_fraction`, the brightest
+    // in the used channels (the first in row order among equals).
     let count = ((params.bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
-    let mut values = dark.clone();
-    let (_, &mut threshold, _) = values.select_nth_unstable_by(count - 1, |a, b| b.total_cmp(a));
     let sum = |k: usize| {
         used.iter()
             .map(|&c| u32::from(bytes[k * nc + c]))
             .sum::<u32>()
     };
-    let brightest = (0..w * h)
-        .filter(|&k| dark[k] >= threshold)
+    let brightest = brightest_pixels(&dark, count)
+        .into_iter()
         .max_by_key(|&k| (sum(k), std::cmp::Reverse(k)))
         .unwrap_or(0);
     let veil: [f32; 3] = std::array::from_fn(|c| {

@@ -11,6 +11,7 @@ use image::DynamicImage;
 use super::balance::{Balance, white_balance};
 use super::clahe::{ClaheParams, clahe};
 use super::dcp::{DcpParams, dehaze};
+use super::hazelines::{HazeLinesError, HazeLinesParams, haze_lines};
 use super::histeq::{HistEq, hist_eq};
 use super::median::{AdaptiveMedianParams, MedianError, MedianParams, median};
 
@@ -44,11 +45,15 @@ pub enum Method {
     HistEqYcbcr,
     /// Hue / channel-gain correction: channel means raised to the strongest.
     HueGain,
+    /// Haze-lines dehazing (Berman et al. 2016; seconds per 640x480 frame: offline only).
+    HazeLines,
+    /// Underwater haze lines (Berman et al. 2020: per-channel attenuation by water type).
+    HazeLinesUw,
 }
 
 impl Method {
     /// Every method, in PRODUCT.md's order.
-    pub const ALL: [Method; 13] = [
+    pub const ALL: [Method; 15] = [
         Method::None,
         Method::Clahe,
         Method::Median,
@@ -62,6 +67,8 @@ impl Method {
         Method::HistEqHsv,
         Method::HistEqYcbcr,
         Method::HueGain,
+        Method::HazeLines,
+        Method::HazeLinesUw,
     ];
 
     /// The command-line name.
@@ -80,6 +87,8 @@ impl Method {
             Method::HistEqHsv => "hist-eq-hsv",
             Method::HistEqYcbcr => "hist-eq-ycbcr",
             Method::HueGain => "hue-gain",
+            Method::HazeLines => "haze-lines",
+            Method::HazeLinesUw => "haze-lines-uw",
         }
     }
 }
@@ -100,6 +109,7 @@ pub struct EnhanceParams {
     pub dcp: DcpParams,
     /// The percentile of `white-patch-p99`.
     pub white_patch_percentile: f64,
+    pub haze_lines: HazeLinesParams,
 }
 
 impl Default for EnhanceParams {
@@ -110,6 +120,7 @@ impl Default for EnhanceParams {
             adaptive_median: AdaptiveMedianParams::default(),
             dcp: DcpParams::default(),
             white_patch_percentile: 99.0,
+            haze_lines: HazeLinesParams::default(),
         }
     }
 }
@@ -121,13 +132,15 @@ pub enum EnhanceError {
     Median(#[from] MedianError),
     #[error("white-patch percentile {percentile}: in (0, 100]")]
     Percentile { percentile: f64 },
+    #[error(transparent)]
+    HazeLines(#[from] HazeLinesError),
 }
 
 /// `img` enhanced by `method`.
 ///
 /// # Errors
 /// Parameters the method cannot run with (a median window other than 3 or 5, a percentile
-/// outside (0, 100]).
+/// outside (0, 100], haze-lines parameters out of range).
 ///
 /// ```
 /// use reefmap::enhance::{EnhanceParams, Method, enhance};
@@ -169,6 +182,8 @@ pub fn enhance(
         Method::HistEqHsv => hist_eq(img, HistEq::Hsv),
         Method::HistEqYcbcr => hist_eq(img, HistEq::Ycbcr),
         Method::HueGain => white_balance(img, Balance::ChannelGain),
+        Method::HazeLines => haze_lines(img, &params.haze_lines, false)?,
+        Method::HazeLinesUw => haze_lines(img, &params.haze_lines, true)?,
     })
 }
 
