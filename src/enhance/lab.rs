@@ -65,6 +65,7 @@ fn lab_f(t: f32) -> f32 {
 }
 
 /// The inverse of [`lab_f`].
+#[inline]
 fn lab_f_inv(f: f32) -> f32 {
     if f > 6.0 / 29.0 {
         f * f * f
@@ -134,13 +135,15 @@ impl LabTables {
     /// CIE L*a*b* (floats) of an 8-bit sRGB pixel, through the tables.
     #[inline]
     pub fn lab(&self, rgb: [u8; 3]) -> [f32; 3] {
-        let lin = rgb.map(|v| self.linear[usize::from(v)]);
-        let dot = |m: &[f32; 3]| m[0] * lin[0] + m[1] * lin[1] + m[2] * lin[2];
-        let (x, y, z) = (
-            dot(&RGB_TO_XYZ[0]) / WHITE_X,
-            dot(&RGB_TO_XYZ[1]),
-            dot(&RGB_TO_XYZ[2]) / WHITE_Z,
-        );
+        let r = self.linear[usize::from(rgb[0])];
+        let g = self.linear[usize::from(rgb[1])];
+        let b = self.linear[usize::from(rgb[2])];
+        // X and Z over the white point, folded into the matrix's rows.
+        let (kx, kz) = (1.0 / WHITE_X, 1.0 / WHITE_Z);
+        let m = &RGB_TO_XYZ;
+        let x = (m[0][0] * kx) * r + (m[0][1] * kx) * g + (m[0][2] * kx) * b;
+        let y = m[1][0] * r + m[1][1] * g + m[1][2] * b;
+        let z = (m[2][0] * kz) * r + (m[2][1] * kz) * g + (m[2][2] * kz) * b;
         let (fx, fy, fz) = (self.f(x), self.f(y), self.f(z));
         [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
     }
@@ -148,14 +151,17 @@ impl LabTables {
     /// 8-bit sRGB of CIE L*a*b* (floats), rounded and clamped to the gamut.
     #[inline]
     pub fn rgb(&self, lab: [f32; 3]) -> [u8; 3] {
-        let fy = (lab[0] + 16.0) / 116.0;
-        let (fx, fz) = (fy + lab[1] / 500.0, fy - lab[2] / 200.0);
-        let xyz = [
-            lab_f_inv(fx) * WHITE_X,
-            lab_f_inv(fy),
-            lab_f_inv(fz) * WHITE_Z,
-        ];
-        XYZ_TO_RGB.map(|m| self.encode(m[0] * xyz[0] + m[1] * xyz[1] + m[2] * xyz[2]))
+        let fy = (lab[0] + 16.0) * (1.0 / 116.0);
+        let fx = fy + lab[1] * (1.0 / 500.0);
+        let fz = fy - lab[2] * (1.0 / 200.0);
+        let x = lab_f_inv(fx) * WHITE_X;
+        let y = lab_f_inv(fy);
+        let z = lab_f_inv(fz) * WHITE_Z;
+        let m = &XYZ_TO_RGB;
+        let r = m[0][0] * x + m[0][1] * y + m[0][2] * z;
+        let g = m[1][0] * x + m[1][1] * y + m[1][2] * z;
+        let b = m[2][0] * x + m[2][1] * y + m[2][2] * z;
+        [self.encode(r), self.encode(g), self.encode(b)]
     }
 }
 
