@@ -273,6 +273,119 @@ fn issue5_blackout_frames_have_no_texture_and_the_rest_is_unchanged() {
     assert_eq!(blank, 6);
 }
 
+/// Mean of `|a - b|` over the pixels and channels of two PNGs, and the share of pixels whose
+/// red channel (or gray level) rose by more than 10 levels.
+fn change(a: &[u8], b: &[u8]) -> (f64, f64) {
+    let (a, b) = (
+        image::load_from_memory(a).unwrap().to_rgb8(),
+        image::load_from_memory(b).unwrap().to_rgb8(),
+    );
+    let mean = a
+        .as_raw()
+        .iter()
+        .zip(b.as_raw())
+        .map(|(x, y)| f64::from(x.abs_diff(*y)))
+        .sum::<f64>()
+        / a.as_raw().len() as f64;
+    let redder = a
+        .pixels()
+        .zip(b.pixels())
+        .filter(|(p, q)| i32::from(q.0[0]) - i32::from(p.0[0]) > 10)
+        .count() as f64
+        / f64::from(a.width() * a.height());
+    (mean, redder)
+}
+
+#[test]
+fn issue14_sediment_plume_veils_part_of_its_frames_and_the_rest_is_unchanged() {
+    let (plain, silty) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let args = ["--seconds", "1.2", "--fps", "5", "--seed", "3"];
+    simulate(plain.path(), &args);
+    let report = simulate(
+        silty.path(),
+        &[&args[..], &["--sediment", "0.2:0.8"]].concat(),
+    );
+    let expected = serde_json::json!([{"start_s": 0.2, "len_s": 0.8}]);
+    assert_eq!(report["sediment"], expected);
+    let sim_json: Value =
+        serde_json::from_slice(&std::fs::read(silty.path().join("sim.json")).unwrap()).unwrap();
+    assert_eq!(sim_json["sediment"], expected);
+    // Frames 1..=4 (0.2 .. 0.8 s) are in the stretch; the plume is thin and small as it rises
+    // (frames 1, 2) and covers part of every camera's view from mid-stretch (frame 3).
+    let frames = &sim_json["sediment_frames"];
+    for cam in ["cam0", "cam1", "cam2"] {
+        let list: Vec<u64> = frames[cam]
+            .as_array()
+            .unwrap_or_else(|| panic!("{cam} in {frames}"))
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect();
+        assert!(list.iter().all(|k| (1..=4).contains(k)), "{cam}: {list:?}");
+        assert!(list.contains(&3), "{cam}: {list:?}");
+    }
+    let (fp, fs) = (all_files(plain.path()), all_files(silty.path()));
+    assert_eq!(fp.keys().collect::<Vec<_>>(), fs.keys().collect::<Vec<_>>());
+    let mid = ["1700000000600000000.png"];
+    let stretch = [
+        "1700000000200000000.png",
+        "1700000000400000000.png",
+        "1700000000600000000.png",
+        "1700000000800000000.png",
+    ];
+    let mut veiled = 0;
+    for (path, bytes) in &fp {
+        let name = path.file_name().unwrap().to_str().unwrap();
+        if mid.contains(&name) {
+            veiled += 1;
+            // Part of the frame, not all of it: the texture stays (no blackout), some pixels
+            // change a lot and most of the frame stays.
+            let (mean, brighter) = change(bytes, &fs[path]);
+            assert!(mean > 1.0, "{}: mean change {mean}", path.display());
+            assert!(
+                (0.05..0.8).contains(&brighter),
+                "{}: {brighter} of the pixels brighter",
+                path.display()
+            );
+            assert!(
+                texture(&fs[path]) > 0.4 * texture(bytes),
+                "{}",
+                path.display()
+            );
+        } else if !stretch.contains(&name) && name != "sim.json" {
+            assert!(bytes == &fs[path], "{} differs", path.display());
+        }
+    }
+    assert_eq!(veiled, 3);
+    // One thread gives the same bytes as several.
+    let single = tempfile::tempdir().unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_reefmap"))
+        .args(
+            [
+                &[
+                    "simulate",
+                    "--out",
+                    single.path().to_str().unwrap(),
+                    "--quiet",
+                ],
+                &args[..],
+                &["--sediment", "0.2:0.8"],
+            ]
+            .concat(),
+        )
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let one = all_files(single.path());
+    for (path, bytes) in &fs {
+        assert!(
+            bytes == &one[path],
+            "{} differs with one thread",
+            path.display()
+        );
+    }
+}
+
 #[test]
 fn issue5_jolt_rolls_and_sways_the_ground_truth_and_the_imu_follows() {
     let (plain, jolted) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
@@ -521,6 +634,10 @@ fn bad_arguments_exit_2_with_one_line() {
         vec!["simulate", "--out", out, "--blackout", "19:2"],
         vec!["simulate", "--out", out, "--blackout", "3"],
         vec!["simulate", "--out", out, "--blackout", "x:1"],
+        vec!["simulate", "--out", out, "--sediment", "0.5:0"],
+        vec!["simulate", "--out", out, "--sediment=-1:2"],
+        vec!["simulate", "--out", out, "--sediment", "19:2"],
+        vec!["simulate", "--out", out, "--sediment", "x:1"],
         vec!["simulate", "--out", out, "--jolt", "25"],
         vec!["simulate", "--out", out, "--jolt", "-0.5"],
     ] {

@@ -38,6 +38,7 @@ impl Args {
             water: crate::sim::WaterKind::Clear,
             blackout: Vec::new(),
             jolt: Vec::new(),
+            sediment: Vec::new(),
             markers: None,
             imu_bias_scale: 1.0,
             quiet: true,

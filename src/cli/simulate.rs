@@ -1,5 +1,5 @@
 //! `reefmap simulate --rig RIG --out DIR [--seconds S] [--fps F] [--seed N] [--water clear|turbid]
-//! [--blackout START:LEN]... [--jolt T]... [--markers D]`: write a synthetic dive with exact ground truth as an
+//! [--blackout START:LEN]... [--jolt T]... [--sediment START:LEN]... [--markers D]`: write a synthetic dive with exact ground truth as an
 //! EuRoC/ASL folder.
 
 use std::io::IsTerminal;
@@ -9,7 +9,7 @@ use anyhow::Context;
 
 use super::{bad_argument, bad_input};
 use crate::rig::rigfile::{Rig, RigError};
-use crate::sim::{Blackout, SimError, SimParams, WaterKind, simulate};
+use crate::sim::{Blackout, Sediment, SimError, SimParams, WaterKind, simulate};
 
 /// Write a synthetic reef dive with ground truth (EuRoC/ASL folder, groundtruth.tum,
 /// groundtruth_cam0.tum, truth/seabed.ply).
@@ -42,6 +42,13 @@ pub struct Args {
     /// to test IMU aiding through textureless frames.
     #[arg(long, value_name = "T")]
     pub jolt: Vec<f64>,
+    /// A near-bottom sediment plume from START for LEN seconds (from the dive start;
+    /// repeatable): a soft-edged brown-grey cloud of silt rises from the seabed, grows and
+    /// drifts across part of the view, the reef partly visible through it; sim.json lists the
+    /// stretches (`sediment`) and the frames that hold sediment per camera
+    /// (`sediment_frames`). E.g. 3:3.
+    #[arg(long, value_name = "START:LEN")]
+    pub sediment: Vec<Sediment>,
     /// Paint two flat survey markers (white disc of 3 cm radius in a black ring to 4.5 cm) D
     /// metres apart on the reef, both in view around mid-dive; sim.json records their true
     /// centres (`markers`) and 3D distance (`marker_distance_m`). E.g. 0.635.
@@ -79,6 +86,7 @@ impl Args {
             seed: self.seed,
             water: self.water,
             blackouts: self.blackout.clone(),
+            sediment: self.sediment.clone(),
             jolts: self.jolt.clone(),
             markers: self.markers,
             imu_bias_scale: self.imu_bias_scale,

@@ -19,6 +19,17 @@
 //! events sees the same reef as the dive without them, and its frames outside the blackouts
 //! and jolts are byte-identical to that dive's.
 //!
+//! Sediment (issue 14, for the sediment classifier and the improved adaptive median): a
+//! [`Sediment`] stretch raises a near-bottom plume of brown-grey silt ([`plume`]) that rises
+//! from the seabed, grows and drifts across part of the view for the frames stamped in
+//! `[start_s, start_s + len_s)`, rendered through the normal image formation of every camera
+//! (a blackout frame shows only the veil, plume or not). `sim.json` lists the stretches
+//! (`sediment: [{start_s, len_s}]`) and, per camera folder, the frames that hold sediment
+//! (`sediment_frames: {"cam0": [frame indices], ...}`): those where at least
+//! [`plume::COVER_MIN_FRACTION`] of the pixels see the plume at an opacity of at least
+//! [`plume::COVER_MIN_OPACITY`]. Frames outside the stretches are byte-identical to the dive
+//! without them.
+//!
 //! Survey markers (issue 6, the paper's check of measured distances): with
 //! [`SimParams::markers`] = `Some(D)` two flat markers (a white disc of radius
 //! [`MARKER_DISC_M`] in a black ring out to [`MARKER_RING_M`]) are painted into the reef's albedo
@@ -40,16 +51,18 @@ pub mod imu;
 pub mod motion;
 pub mod noise;
 pub mod pair;
+pub mod plume;
 pub mod reef;
 pub mod render;
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
 use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Vector2, Vector3};
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 use rayon::prelude::*;
@@ -127,6 +140,28 @@ impl std::str::FromStr for Blackout {
     }
 }
 
+/// A stretch of a near-bottom sediment plume ([`plume`]) in the frames stamped in
+/// `[start_s, start_s + len_s)` (seconds from the first frame); parsed from `START:LEN` as
+/// [`Blackout`] is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Sediment {
+    pub start_s: f64,
+    pub len_s: f64,
+}
+
+impl std::str::FromStr for Sediment {
+    type Err = String;
+
+    /// `START:LEN` in seconds, e.g. `3:3`.
+    fn from_str(text: &str) -> Result<Self, Self::Err> {
+        let b: Blackout = text.parse()?;
+        Ok(Self {
+            start_s: b.start_s,
+            len_s: b.len_s,
+        })
+    }
+}
+
 /// Parameters of a simulated dive. The event lists (`blackouts`, `jolts`) are empty by default,
 /// and then the dive is exactly the one without them.
 #[derive(Debug, Clone, PartialEq)]
@@ -141,6 +176,8 @@ pub struct SimParams {
     pub fish: usize,
     /// Stretches of textureless frames.
     pub blackouts: Vec<Blackout>,
+    /// Stretches of a near-bottom sediment plume.
+    pub sediment: Vec<Sediment>,
     /// Centres (seconds from the first frame) of jolts ([`Jolt::at`]).
     pub jolts: Vec<f64>,
     /// Horizontal distance between two painted survey markers (m); `None`: no markers.
@@ -159,8 +196,8 @@ impl SimParams {
     /// Check the events against the dive's length.
     ///
     /// # Errors
-    /// [`SimError::BadParameter`] for a blackout that starts before 0 or ends after the dive,
-    /// a non-positive blackout length, or a jolt centred outside the dive.
+    /// [`SimError::BadParameter`] for a blackout or sediment stretch that starts before 0 or
+    /// ends after the dive, a non-positive length, or a jolt centred outside the dive.
     pub fn check_events(&self) -> Result<(), SimError> {
         let bad = |what, value, expected| {
             Err(SimError::BadParameter {
@@ -169,22 +206,32 @@ impl SimParams {
                 expected,
             })
         };
-        for b in &self.blackouts {
-            if !(b.start_s.is_finite() && b.start_s >= 0.0 && b.start_s < self.seconds) {
+        let stretches = self
+            .blackouts
+            .iter()
+            .map(|b| (true, b.start_s, b.len_s))
+            .chain(self.sediment.iter().map(|s| (false, s.start_s, s.len_s)));
+        for (blackout, start_s, len_s) in stretches {
+            let what = |b: &'static str, s: &'static str| if blackout { b } else { s };
+            if !(start_s.is_finite() && start_s >= 0.0 && start_s < self.seconds) {
                 return bad(
-                    "blackout START",
-                    b.start_s,
+                    what("blackout START", "sediment START"),
+                    start_s,
                     "0 <= START < seconds (seconds from the dive start)",
                 );
             }
-            if !(b.len_s.is_finite() && b.len_s > 0.0) {
-                return bad("blackout LEN", b.len_s, "LEN > 0 seconds");
-            }
-            if b.start_s + b.len_s > self.seconds + 1e-9 {
+            if !(len_s.is_finite() && len_s > 0.0) {
                 return bad(
-                    "blackout START + LEN",
-                    b.start_s + b.len_s,
-                    "the blackout ends inside the dive: START + LEN <= seconds",
+                    what("blackout LEN", "sediment LEN"),
+                    len_s,
+                    "LEN > 0 seconds",
+                );
+            }
+            if start_s + len_s > self.seconds + 1e-9 {
+                return bad(
+                    what("blackout START + LEN", "sediment START + LEN"),
+                    start_s + len_s,
+                    "the stretch ends inside the dive: START + LEN <= seconds",
                 );
             }
         }
@@ -216,6 +263,7 @@ impl Default for SimParams {
             motion: MotionParams::default(),
             fish: 2,
             blackouts: Vec::new(),
+            sediment: Vec::new(),
             jolts: Vec::new(),
             markers: None,
             imu_bias_scale: 1.0,
@@ -280,6 +328,13 @@ pub struct DiveSummary {
     /// `[start_s, len_s]` of each blackout (left out when there are none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub blackouts: Vec<[f64; 2]>,
+    /// Each sediment stretch (left out when there are none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub sediment: Vec<Sediment>,
+    /// Per camera folder (`cam0`, ...), the indices of the frames that hold sediment (see the
+    /// module docs; left out without sediment stretches).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sediment_frames: Option<BTreeMap<String, Vec<usize>>>,
     /// Centre of each jolt in seconds (left out when there are none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub jolts: Vec<f64>,
@@ -320,6 +375,8 @@ pub struct World {
     pub body_from_lamp: Isometry3<f64>,
     /// True centres of the painted survey markers (empty without markers).
     pub markers: Vec<Vector3<f64>>,
+    /// One plume per sediment stretch.
+    pub plumes: Vec<plume::Plume>,
 }
 
 /// Radius of a survey marker's white disc (m).
@@ -398,6 +455,21 @@ fn marker_sites_at(
     t_s: f64,
     distance_m: f64,
 ) -> [(f64, f64); 2] {
+    let (c, u) = axis_on_sand(motion, body_from_cam0, t_s);
+    let half = 0.5 * distance_m;
+    [
+        (c.x - half * u.x, c.y - half * u.y),
+        (c.x + half * u.x, c.y + half * u.y),
+    ]
+}
+
+/// The point `c` where cam0's optical axis at `t_s` meets z = 0 and cam0's image x axis `u`
+/// made horizontal (unit).
+fn axis_on_sand(
+    motion: &DiverMotion,
+    body_from_cam0: &Isometry3<f64>,
+    t_s: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
     let world_from_cam0 = motion.state(t_s).world_from_body * body_from_cam0;
     let origin = world_from_cam0.translation.vector;
     let axis = world_from_cam0.rotation * Vector3::z();
@@ -414,11 +486,7 @@ fn marker_sites_at(
     } else {
         Vector3::y()
     };
-    let half = 0.5 * distance_m;
-    [
-        (c.x - half * u.x, c.y - half * u.y),
-        (c.x + half * u.x, c.y + half * u.y),
-    ]
+    (c, u)
 }
 
 fn rng_for(seed: u64, purpose: &[u64]) -> ChaCha8Rng {
@@ -431,6 +499,7 @@ const PURPOSE_SNOW: u64 = 3;
 const PURPOSE_FISH: u64 = 4;
 const PURPOSE_IMU: u64 = 5;
 const PURPOSE_NOISE: u64 = 6;
+const PURPOSE_SEDIMENT: u64 = 7;
 
 impl World {
     /// Build the world for `rig` and `params`.
@@ -529,6 +598,26 @@ impl World {
             &mut rng_for(params.seed, &[PURPOSE_FISH]),
         );
         let fish_mesh = fish.iter().map(|f| f.mesh(12, 20)).collect();
+        // Plumes, laid out for the motion without jolts, like the rest of the world.
+        let plumes = params
+            .sediment
+            .iter()
+            .enumerate()
+            .map(|(j, s)| {
+                let (c, u) = axis_on_sand(
+                    &base_motion,
+                    &rig.calib.cameras[0].body_from_cam,
+                    s.start_s + 0.5 * s.len_s,
+                );
+                plume::Plume {
+                    start_s: s.start_s,
+                    len_s: s.len_s,
+                    centre_mid: Vector2::new(c.x, c.y),
+                    x_dir: Vector2::new(u.x, u.y),
+                    seed: noise::hash(params.seed, &[PURPOSE_SEDIMENT, j as u64]),
+                }
+            })
+            .collect();
         let motion = base_motion.with_jolts(params.jolts.iter().map(|&t| Jolt::at(t)).collect());
         // The lamp sits beside cam0 and shines along its optical axis.
         let body_from_cam0 = rig.calib.cameras[0].body_from_cam;
@@ -547,6 +636,7 @@ impl World {
             water,
             body_from_lamp,
             markers,
+            plumes,
         })
     }
 
@@ -564,6 +654,8 @@ impl World {
                 power: 1.9,
             },
             t_s,
+            // Overlapping stretches: the first plume in the list.
+            plume: self.plumes.iter().find_map(|p| p.at(t_s)),
         }
     }
 }
@@ -674,6 +766,10 @@ fn write_dive(
     // Images: frames in parallel, each with its own noise stream.
     let render_start = Instant::now();
     let done = AtomicUsize::new(0);
+    let n_cams = rig.calib.cameras.len();
+    let holds_sediment: Vec<AtomicBool> = (0..n_cams * n_frames)
+        .map(|_| AtomicBool::new(false))
+        .collect();
     (0..n_frames).into_par_iter().try_for_each_init(
         render::Scratch::new,
         |scratch, k| -> Result<(), SimError> {
@@ -705,6 +801,9 @@ fn write_dive(
                     .join(&rig.file.cameras[i].folder)
                     .join("data")
                     .join(format!("{}.png", stamps[k]));
+                if view.sediment_cover >= plume::COVER_MIN_FRACTION {
+                    holds_sediment[i * n_frames + k].store(true, Ordering::Relaxed);
+                }
                 encode_png(&view.image, &path)?;
             }
             progress(done.fetch_add(1, Ordering::Relaxed) + 1, n_frames);
@@ -860,6 +959,17 @@ fn write_dive(
             .iter()
             .map(|b| [b.start_s, b.len_s])
             .collect(),
+        sediment: params.sediment.clone(),
+        sediment_frames: (!params.sediment.is_empty()).then(|| {
+            (0..n_cams)
+                .map(|i| {
+                    let frames = (0..n_frames)
+                        .filter(|&k| holds_sediment[i * n_frames + k].load(Ordering::Relaxed))
+                        .collect();
+                    (rig.file.cameras[i].folder.clone(), frames)
+                })
+                .collect()
+        }),
         jolts: params.jolts.clone(),
         markers: world.markers.iter().map(|m| [m.x, m.y, m.z]).collect(),
         marker_distance_m: match world.markers.as_slice() {
@@ -929,6 +1039,32 @@ mod tests {
             with(vec![], vec![-0.5]),
             with(vec![], vec![6.5]),
             with(vec![], vec![f64::NAN]),
+        ] {
+            assert!(
+                matches!(params.check_events(), Err(SimError::BadParameter { .. })),
+                "{params:?}"
+            );
+        }
+        let silt = |start_s: f64, len_s: f64| SimParams {
+            seconds: 6.0,
+            sediment: vec![Sediment { start_s, len_s }],
+            ..SimParams::default()
+        };
+        assert!(silt(0.0, 6.0).check_events().is_ok());
+        assert_eq!(
+            "3:3".parse::<Sediment>(),
+            Ok(Sediment {
+                start_s: 3.0,
+                len_s: 3.0
+            })
+        );
+        assert!("3".parse::<Sediment>().is_err());
+        for params in [
+            silt(-0.1, 1.0),
+            silt(6.0, 0.5),
+            silt(1.0, 0.0),
+            silt(5.0, 1.5),
+            silt(f64::NAN, 1.0),
         ] {
             assert!(
                 matches!(params.check_events(), Err(SimError::BadParameter { .. })),

@@ -13,7 +13,9 @@
 //! `E_light = P spot(angle) cos(incidence) / d^2` from the rig's lamp at distance `d`, and
 //! `E_ambient_c` the attenuated daylight from above, brighter on surfaces facing up. The
 //! result is vignetted (`cos^4`-like), blurred by a small optics PSF, corrupted by shot and
-//! read noise, gamma encoded and quantised to 8 bits.
+//! read noise, gamma encoded and quantised to 8 bits. A near-bottom sediment plume
+//! ([`super::plume`]), when the scene holds one, is integrated along every pixel's ray between
+//! the image formation and the marine snow.
 
 use image::{DynamicImage, GrayImage, RgbImage};
 use nalgebra::{Isometry3, Vector2, Vector3};
@@ -21,6 +23,7 @@ use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::fauna::{Fish, ObjectMesh, Snowflake};
+use super::plume::{self, PlumeState};
 use super::reef::{BLOCK_CELLS, Reef};
 use crate::rig::Camera;
 
@@ -95,6 +98,9 @@ impl Sensor {
 pub struct View {
     pub image: DynamicImage,
     pub depth_m: Vec<f32>,
+    /// Share of the pixels covered by a sediment plume (opacity at least
+    /// [`plume::COVER_MIN_OPACITY`]); 0 without one.
+    pub sediment_cover: f64,
 }
 
 /// Everything visible, at one instant.
@@ -106,6 +112,8 @@ pub struct Scene<'a> {
     pub water: Water,
     pub lamp: Lamp,
     pub t_s: f64,
+    /// The sediment plume in the water at `t_s`, if any.
+    pub plume: Option<PlumeState>,
 }
 
 impl<'a> Scene<'a> {
@@ -128,6 +136,7 @@ impl<'a> Scene<'a> {
                 power,
             },
             t_s: 0.0,
+            plume: None,
         }
     }
 }
@@ -393,6 +402,17 @@ pub fn render_view(
         sensor,
         &mut scratch.linear,
     );
+    let sediment_cover = scene.plume.as_ref().map_or(0.0, |p| {
+        composite_plume(
+            p,
+            scene,
+            camera,
+            world_from_cam,
+            target,
+            sensor,
+            &mut scratch.linear,
+        )
+    });
     draw_snow(
         scene,
         &proj,
@@ -406,7 +426,55 @@ pub fn render_view(
     View {
         image,
         depth_m: target.depth.clone(),
+        sediment_cover,
     }
+}
+
+/// Blend the plume into the linear image `out` (see [`plume`]); returns the share of pixels
+/// covered.
+fn composite_plume(
+    plume: &PlumeState,
+    scene: &Scene<'_>,
+    camera: &Camera,
+    world_from_cam: &Isometry3<f64>,
+    target: &Target,
+    sensor: &Sensor,
+    out: &mut [[f32; 3]],
+) -> f64 {
+    let (w, h) = (target.width, target.height);
+    let f3 = |v: Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+    let centre = f3(world_from_cam.translation.vector);
+    let lamp_pos = f3(scene.lamp.world_from_lamp.translation.vector);
+    let lamp_axis = f3(scene.lamp.world_from_lamp.rotation * Vector3::z());
+    let (inv_fx, inv_fy) = ((1.0 / camera.fx) as f32, (1.0 / camera.fy) as f32);
+    let (cx, cy) = (camera.cx as f32, camera.cy as f32);
+    let mut covered = 0usize;
+    for y in 0..h {
+        let yn = (y as f32 - cy) * inv_fy;
+        for x in 0..w {
+            let k = y * w + x;
+            if target.object[k] == NO_HIT {
+                continue;
+            }
+            let ray = plume::march(
+                plume,
+                centre,
+                target.point[k],
+                lamp_pos,
+                lamp_axis,
+                scene.lamp.power,
+            );
+            if ray.transmittance >= 1.0 {
+                continue;
+            }
+            if 1.0 - ray.transmittance >= plume::COVER_MIN_OPACITY {
+                covered += 1;
+            }
+            let v = vignette((x as f32 - cx) * inv_fx, yn, sensor.gain);
+            out[k] = std::array::from_fn(|c| out[k][c] * ray.transmittance + ray.radiance[c] * v);
+        }
+    }
+    covered as f64 / (w * h).max(1) as f64
 }
 
 fn rasterise_reef(reef: &Reef, proj: &Projector<'_>, target: &mut Target) {
@@ -489,6 +557,7 @@ pub fn render_veil(
     View {
         image: finish(&scratch.linear, w, h, sensor, rng),
         depth_m: vec![f32::INFINITY; w * h],
+        sediment_cover: 0.0,
     }
 }
 
