@@ -5,8 +5,8 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use reefmap::enhance::{
-    AdaptiveMedianParams, ClaheParams, DcpParams, MedianParams, adaptive_median, clahe_gray,
-    dehaze, median, psnr, ssim,
+    AdaptiveMedianParams, ClaheParams, DcpParams, IamfParams, MedianParams, adaptive_median,
+    clahe_gray, dehaze, iamf, improved_adaptive_median, median, psnr, ssim,
 };
 use reefmap::sim::pair::ideal_pair;
 
@@ -37,6 +37,16 @@ fn enhance(c: &mut Criterion) {
                 b.iter(|| dehaze(img, &DcpParams::default(), underwater))
             });
         }
+    }
+    // The sediment pipeline: iamf classifies first (the blue-green colour frame is clean and
+    // passes through; gray frames are always filtered), improved_adaptive_median always filters.
+    for (name, img) in [("gray", &gray), ("rgb", &rgb)] {
+        group.bench_function(format!("iamf/{name}/640x480"), |b| {
+            b.iter(|| iamf(img, &IamfParams::default()))
+        });
+        group.bench_function(format!("improved_adaptive_median/{name}/640x480"), |b| {
+            b.iter(|| improved_adaptive_median(img, &IamfParams::default()))
+        });
     }
     let (a, b2) = (
         image::DynamicImage::ImageLuma8(pair.left.clone()),

@@ -11,10 +11,12 @@
 //! - [`dcp`]: dark channel prior dehazing with guided filtering, and its underwater variant;
 //! - [`histeq`]: histogram equalisation per RGB channel, on V of HSV and on Y of YCbCr;
 //! - [`median`]: the square median (`medianBlur`) and the adaptive median filter;
-//! - [`metrics`]: PSNR and SSIM as scikit-image computes them.
+//! - [`metrics`]: PSNR and SSIM as scikit-image computes them;
+//! - [`sediment`]: the near-bottom sediment pipeline (`iamf`): HSV sediment classification with
+//!   row weights, then the improved adaptive median (Pauta-criterion window growth) on the
+//!   frames that hold sediment only.
 //!
-//! Still to come (issue 14): CLAHE on L of Lab for colour, hue-gain correction, the sediment
-//! classifier and the improved adaptive median, mean gradient, UCIQE, UIQM, `reefmap enhance`,
+//! Still to come (issue 14): CLAHE on L of Lab for colour, hue-gain correction, mean gradient, UCIQE, UIQM, `reefmap enhance`,
 //! `process --enhance` and the feature-matching study.
 
 pub mod balance;
@@ -23,6 +25,7 @@ pub mod dcp;
 pub mod histeq;
 pub mod median;
 pub mod metrics;
+pub mod sediment;
 
 pub use balance::{Balance, white_balance};
 pub use clahe::{ClaheParams, clahe_gray};
@@ -30,6 +33,9 @@ pub use dcp::{DcpParams, dehaze};
 pub use histeq::{HistEq, hist_eq};
 pub use median::{AdaptiveMedianParams, MedianError, MedianParams, adaptive_median, median};
 pub use metrics::{MetricsError, psnr, ssim};
+pub use sediment::{
+    GrayRule, IamfParams, SedimentParams, SedimentVerdict, classify, iamf, improved_adaptive_median,
+};
 
 /// `x` in `[0, 255]` rounded to the nearest level, ties to even (`cvRound`, as OpenCV's
 /// look-up tables round), clamped: adding and taking away 1.5 * 2^23 leaves an `f32` in

@@ -1,0 +1,974 @@
+//! The near-bottom sediment pipeline (issue 14; PRODUCT.md's `iamf` method): classify a frame
+//! as holding suspended sediment by colour in HSV with position weights, and filter only the
+//! frames that do with the improved adaptive median filter (IAMF), following the near-bottom
+//! ORB-SLAM3 paper's front end. Clean frames pass through untouched (byte-identical).
+//!
+//! # The classifier ([`classify`])
+//!
+//! Colour frames: a pixel is sediment-like when its HSV colour (OpenCV's 8-bit conversion:
+//! `V = max`, `S = (max - min) / max`, `H` in degrees from the largest channel) lies in the
+//! brown-yellow-grey range of suspended silt, by default `H in [15, 65] deg`,
+//! `S in [0.08, 0.6]`, `V in [0.2, 0.9]` (brown and khaki hues, from grey-brown to tan, neither
+//! black nor blown out). Blue and green water (`H` about 150-200 deg), the reef's blue-green
+//! and grey rocks and the yellow-green fish (`H` about 85 deg) fall outside it. Each pixel is
+//! weighted by its row: the upper [`SedimentParams::upper_share`] (60 %) of the rows weigh
+//! [`SedimentParams::upper_weight`] (1.0), the lower 40 % [`SedimentParams::lower_weight`]
+//! (0.5), as the paper weights the upper part of a forward-and-down looking frame higher (the
+//! lower part is the near seabed, where sand looks like silt). The weighted fraction
+//! `f = sum_p w(p) s(p) / sum_p w(p)` (in `[0, 1]`) is compared with a fixed discriminant
+//! threshold: the frame holds sediment when `f >= threshold`.
+//!
+//! The colour threshold [`SedimentParams::threshold`] = 0.03 was chosen on simulated training
+//! dives of seeds 101 (clear water) and 102 (turbid), `simulate --rig aquasensor-v2 --seconds
+//! 10 --fps 5 --sediment 3:3`, both cameras, against their `sim.json` `sediment_frames`: the
+//! most accurate threshold on a 0.0025 grid was 0.0275 (197 of 200 frames right), rounded up.
+//! Otsu's between-class criterion on the same fractions ([`otsu_threshold`], label-free) gives
+//! 0.088, which misses the thin plumes at the stretches' ends. The dives scored in the issue's
+//! report use seed 1, never used for the choice.
+//!
+//! Gray frames have no hue, and no value or texture rule tried here separates the simulated
+//! gray dives (`aquasensor-v1`, same seeds): a plume over sand or rock looks like either in
+//! luminance, and turbid water flattens every frame's texture as much as the plume does. So
+//! the default [`GrayRule::AlwaysFilter`] judges every gray frame to hold sediment (it is
+//! filtered; the reported fraction is the texture rule's). [`GrayRule::Texture`] calls a pixel
+//! sediment-like when its value is in `[val_min, val_max]` and the standard deviation of the
+//! gray levels in the [`SedimentParams::gray_window`]-square around it is at most
+//! [`SedimentParams::gray_max_std`] levels (a low-contrast, mid-gray haze), with the same row
+//! weights and [`SedimentParams::gray_threshold`]; [`GrayRule::RelativeTexture`] compares the
+//! window's deviation with the frame's median one instead. On the training dives the best
+//! thresholds of either were right on 265 and 256 of 300 frames, no better than calling every
+//! frame clean (246).
+//!
+//! # The improved adaptive median filter ([`improved_adaptive_median`])
+//!
+//! Per channel, per pixel `z` at `(x, y)`, borders replicated. The window of radius `r` is the
+//! `(2r + 1)²` square; its neighbourhood `N_r` the window less the centre, its border `B_r` the
+//! ring at Chebyshev distance `r`. Starting at `r = 1` (3x3):
+//!
+//! 1. Pauta on the border: a border pixel `b` is an outlier when `|b - mean| > k sigma`, the
+//!    mean and (population) standard deviation taken over the clean neighbourhood (`N_r` less
+//!    the outliers found in the inner rings) without `b` itself. Readings: with `b` included,
+//!    one value among 8 can never exceed 3 sigma (the largest z-score of `n` values is
+//!    `(n - 1) / sqrt(n)`), so `b` is left out; and several impulses in one border mask each
+//!    other, so the border is tested as Rosner's generalised ESD does: up to half of it is
+//!    taken out one by one, most deviant first, each tested against what remains, and the
+//!    outliers are all pixels taken out up to the last one that failed the test.
+//! 2. When the border holds an outlier, the window is too contaminated for its statistics: grow
+//!    to `r + 1`, up to the largest window [`IamfParams::max_window`] (7x7).
+//! 3. At the final window, the centre is compared with the mean and standard deviation of
+//!    the clean neighbourhood (`N_r` less every border outlier flagged on the way): when
+//!    `|z - mean| > k sigma` it is replaced by the median of the whole window (centre
+//!    included, as the adaptive median does), else it keeps its value.
+//!
+//! `k` is [`IamfParams::k_sigma`] (3, the Pauta criterion). All sums are integers, and the
+//! tests compare `(n v - S)²` with `k² (n S₂ - S²)` in `f64` (exact integers below 2^53), so the
+//! result does not depend on the summation order: rows run in parallel (rayon) and equal the
+//! serial, slow reference. A flat neighbourhood (`sigma = 0`) flags any differing pixel.
+
+use image::{DynamicImage, GrayImage, RgbImage};
+use rayon::prelude::*;
+
+/// What [`classify`] does with gray images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GrayRule {
+    /// Low local texture at a mid value (see the module docs).
+    Texture,
+    /// Local texture low against the frame's own: the window's standard deviation at most
+    /// [`SedimentParams::gray_rel_std`] times the frame's median one, at a mid value.
+    RelativeTexture,
+    /// Every gray frame holds sediment (is filtered).
+    AlwaysFilter,
+}
+
+/// Parameters of the sediment classifier (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SedimentParams {
+    /// Hue range of sediment (degrees, inclusive).
+    pub hue_min_deg: f32,
+    pub hue_max_deg: f32,
+    /// Saturation range (`(max - min) / max`, inclusive).
+    pub sat_min: f32,
+    pub sat_max: f32,
+    /// Value range (`max / 255`, inclusive); also the gray rule's.
+    pub val_min: f32,
+    pub val_max: f32,
+    /// Share of the rows, from the top, weighted by `upper_weight`; the rest by `lower_weight`.
+    pub upper_share: f32,
+    pub upper_weight: f32,
+    pub lower_weight: f32,
+    /// Weighted fraction from which a colour frame holds sediment.
+    pub threshold: f64,
+    /// What gray frames get.
+    pub gray: GrayRule,
+    /// Side of the gray rule's texture window (odd).
+    pub gray_window: u32,
+    /// Largest standard deviation (gray levels) of a sediment-like pixel's window.
+    pub gray_max_std: f32,
+    /// Weighted fraction from which a gray frame holds sediment (the texture rules; not chosen
+    /// on data, see the module docs).
+    pub gray_threshold: f64,
+    /// [`GrayRule::RelativeTexture`]'s share of the frame's median standard deviation.
+    pub gray_rel_std: f32,
+}
+
+impl Default for SedimentParams {
+    fn default() -> Self {
+        Self {
+            hue_min_deg: 15.0,
+            hue_max_deg: 65.0,
+            sat_min: 0.08,
+            sat_max: 0.6,
+            val_min: 0.2,
+            val_max: 0.9,
+            upper_share: 0.6,
+            upper_weight: 1.0,
+            lower_weight: 0.5,
+            threshold: 0.03,
+            gray: GrayRule::AlwaysFilter,
+            gray_window: 7,
+            gray_max_std: 4.0,
+            gray_threshold: 0.2,
+            gray_rel_std: 0.5,
+        }
+    }
+}
+
+/// The classifier's outcome.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SedimentVerdict {
+    /// Row-weighted share of sediment-like pixels, in `[0, 1]`.
+    pub weighted_fraction: f64,
+    /// Whether the frame holds sediment (`weighted_fraction >= threshold`).
+    pub sediment: bool,
+}
+
+/// Parameters of the improved adaptive median (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IamfParams {
+    /// Largest window side: odd, 3 to 15 (even values are taken one lower, others clamped).
+    pub max_window: u32,
+    /// The Pauta criterion's multiple of sigma.
+    pub k_sigma: f64,
+    /// The classifier that [`iamf`] runs first.
+    pub sediment: SedimentParams,
+}
+
+impl Default for IamfParams {
+    fn default() -> Self {
+        Self {
+            max_window: 7,
+            k_sigma: 3.0,
+            sediment: SedimentParams::default(),
+        }
+    }
+}
+
+/// HSV of an 8-bit RGB pixel: hue in degrees `[0, 360)`, saturation and value in `[0, 1]`
+/// (OpenCV's `cvtColor(COLOR_RGB2HSV)` before its 8-bit scaling).
+#[inline]
+pub fn hsv(p: [u8; 3]) -> (f32, f32, f32) {
+    let [r, g, b] = p.map(f32::from);
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let d = max - min;
+    let v = max / 255.0;
+    let s = if max > 0.0 { d / max } else { 0.0 };
+    let h = if d == 0.0 {
+        0.0
+    } else if max == r {
+        60.0 * (g - b) / d
+    } else if max == g {
+        120.0 + 60.0 * (b - r) / d
+    } else {
+        240.0 + 60.0 * (r - g) / d
+    };
+    (if h < 0.0 { h + 360.0 } else { h }, s, v)
+}
+
+/// Row weights of an image of `height` rows.
+fn row_weights(height: usize, p: &SedimentParams) -> Vec<f64> {
+    let upper = (f64::from(p.upper_share) * height as f64).round() as usize;
+    (0..height)
+        .map(|y| {
+            f64::from(if y < upper {
+                p.upper_weight
+            } else {
+                p.lower_weight
+            })
+        })
+        .collect()
+}
+
+/// Whether each pixel of a gray plane is sediment-like by the texture rule.
+fn gray_mask(px: &[u8], w: usize, h: usize, p: &SedimentParams) -> Vec<bool> {
+    let r = (p.gray_window.max(1) / 2) as usize;
+    // Integral images of v and v² ((w + 1) x (h + 1)).
+    let (iw, ih) = (w + 1, h + 1);
+    let mut s1 = vec![0u64; iw * ih];
+    let mut s2 = vec![0u64; iw * ih];
+    for y in 0..h {
+        let (mut a, mut b) = (0u64, 0u64);
+        for x in 0..w {
+            let v = u64::from(px[y * w + x]);
+            a += v;
+            b += v * v;
+            s1[(y + 1) * iw + x + 1] = s1[y * iw + x + 1] + a;
+            s2[(y + 1) * iw + x + 1] = s2[y * iw + x + 1] + b;
+        }
+    }
+    let (lo, hi) = (p.val_min * 255.0, p.val_max * 255.0);
+    let vars: Vec<f64> = (0..w * h)
+        .map(|k| {
+            let (x, y) = (k % w, k / w);
+            // The window clipped to the image.
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+            let sum =
+                |s: &[u64]| s[y1 * iw + x1] + s[y0 * iw + x0] - s[y0 * iw + x1] - s[y1 * iw + x0];
+            let n = ((x1 - x0) * (y1 - y0)) as f64;
+            let (a, b) = (sum(&s1) as f64, sum(&s2) as f64);
+            (b / n - (a / n) * (a / n)).max(0.0)
+        })
+        .collect();
+    let max_var = if p.gray == GrayRule::RelativeTexture {
+        let mut sorted = vars.clone();
+        let mid = sorted.len() / 2;
+        let median = *sorted.select_nth_unstable_by(mid, f64::total_cmp).1;
+        f64::from(p.gray_rel_std) * f64::from(p.gray_rel_std) * median
+    } else {
+        f64::from(p.gray_max_std) * f64::from(p.gray_max_std)
+    };
+    vars.iter()
+        .zip(px)
+        .map(|(&var, &v)| {
+            let v = f32::from(v);
+            v >= lo && v <= hi && var <= max_var
+        })
+        .collect()
+}
+
+/// Classify a frame as holding sediment or not (module docs).
+///
+/// # Example
+/// ```
+/// use reefmap::enhance::{SedimentParams, classify};
+/// let blue = image::RgbImage::from_pixel(64, 48, image::Rgb([20, 90, 130]));
+/// let v = classify(&image::DynamicImage::ImageRgb8(blue), &SedimentParams::default());
+/// assert!(!v.sediment && v.weighted_fraction == 0.0);
+/// ```
+pub fn classify(img: &DynamicImage, p: &SedimentParams) -> SedimentVerdict {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    if w == 0 || h == 0 {
+        return SedimentVerdict {
+            weighted_fraction: 0.0,
+            sediment: false,
+        };
+    }
+    let weights = row_weights(h, p);
+    let total: f64 = weights.iter().sum::<f64>() * w as f64;
+    let (count_rows, threshold, always): (Vec<usize>, f64, bool) = if img.color().has_color() {
+        let rgb = img.to_rgb8();
+        let counts = rgb
+            .as_raw()
+            .par_chunks(3 * w)
+            .map(|row| {
+                row.chunks_exact(3)
+                    .filter(|c| {
+                        let (hh, s, v) = hsv([c[0], c[1], c[2]]);
+                        (p.hue_min_deg..=p.hue_max_deg).contains(&hh)
+                            && (p.sat_min..=p.sat_max).contains(&s)
+                            && (p.val_min..=p.val_max).contains(&v)
+                    })
+                    .count()
+            })
+            .collect();
+        (counts, p.threshold, false)
+    } else {
+        let g = img.to_luma8();
+        let mask = gray_mask(g.as_raw(), w, h, p);
+        let counts = mask
+            .chunks(w)
+            .map(|row| row.iter().filter(|&&m| m).count())
+            .collect();
+        (counts, p.gray_threshold, p.gray == GrayRule::AlwaysFilter)
+    };
+    let weighted: f64 = count_rows
+        .iter()
+        .zip(&weights)
+        .map(|(&c, &wt)| c as f64 * wt)
+        .sum();
+    let weighted_fraction = if total > 0.0 { weighted / total } else { 0.0 };
+    SedimentVerdict {
+        weighted_fraction,
+        sediment: always || weighted_fraction >= threshold,
+    }
+}
+
+/// Otsu's threshold of values in `[0, 1]` (256 bins): the bin edge that maximises the
+/// between-class variance `w0 w1 (m0 - m1)²`; 0.5 for fewer than two distinct bins. How the
+/// classifier's thresholds were chosen (module docs).
+pub fn otsu_threshold(values: &[f64]) -> f64 {
+    let mut hist = [0u64; 256];
+    for &v in values {
+        hist[(v.clamp(0.0, 1.0) * 255.0).round() as usize] += 1;
+    }
+    let n = values.len() as f64;
+    let total: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| i as f64 * c as f64)
+        .sum();
+    let (mut best, mut best_t) = (0.0, None);
+    let (mut w0, mut s0) = (0.0, 0.0);
+    for (t, &c) in hist.iter().enumerate().take(255) {
+        w0 += c as f64;
+        s0 += t as f64 * c as f64;
+        let w1 = n - w0;
+        if w0 == 0.0 || w1 == 0.0 {
+            continue;
+        }
+        let (m0, m1) = (s0 / w0, (total - s0) / w1);
+        let between = w0 * w1 * (m0 - m1) * (m0 - m1);
+        if between > best * (1.0 + 1e-12) {
+            best = between;
+            best_t = Some((t, t));
+        } else if between >= best * (1.0 - 1e-12) {
+            // A plateau of equal splits (an empty gap between the classes): its middle.
+            best_t = best_t.map(|(a, _)| (a, t));
+        }
+    }
+    // The split falls between bin t and t + 1.
+    best_t.map_or(0.5, |(a, b)| ((a + b) as f64 * 0.5 + 0.5) / 255.0)
+}
+
+/// Largest window radius (15x15).
+const MAX_RADIUS: usize = 7;
+
+/// Largest window radius of the parameters (module docs of [`IamfParams::max_window`]).
+fn max_radius(p: &IamfParams) -> usize {
+    (p.max_window.clamp(3, 2 * MAX_RADIUS as u32 + 1) as usize - 1) / 2
+}
+
+/// Whether `v` is more than `sqrt(k2)` standard deviations from the mean of `m` values with
+/// sum `a` and sum of squares `q`: `(m v - a)² > k2 (m q - a²)`, exact in `f64`.
+#[inline]
+fn pauta_outlier(v: i64, m: i64, a: i64, q: i64, k2: f64) -> bool {
+    let dev = (m * v - a) as f64;
+    dev * dev > k2 * (m * q - a * a) as f64
+}
+
+/// The ring at Chebyshev distance `r` in the order both the filter and its reference use: the
+/// top and bottom rows interleaved left to right, then the left and right columns top down.
+fn ring_offsets(r: isize) -> impl Iterator<Item = (isize, isize)> {
+    (-r..=r)
+        .flat_map(move |d| [(d, -r), (d, r)])
+        .chain((-r + 1..r).flat_map(move |d| [(-r, d), (r, d)]))
+}
+
+/// The IAMF of one pixel (module docs); `ring`, `flagged` and `window` are scratch.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn iamf_pixel(
+    px: &[u8],
+    w: usize,
+    h: usize,
+    x: usize,
+    y: usize,
+    max_r: usize,
+    k2: f64,
+    ring: &mut Vec<i64>,
+    flagged: &mut Vec<bool>,
+    window: &mut Vec<u8>,
+) -> u8 {
+    let at = |dx: isize, dy: isize| -> i64 {
+        let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+        let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+        i64::from(px[yy * w + xx])
+    };
+    let z = i64::from(px[y * w + x]);
+    // Sums over the clean neighbourhood (the window less the centre and the flagged pixels).
+    let (mut n, mut s1, mut s2) = (0i64, 0i64, 0i64);
+    let mut r_final = max_r;
+    for r in 1..=max_r {
+        ring.clear();
+        ring.extend(ring_offsets(r as isize).map(|(dx, dy)| at(dx, dy)));
+        flagged.clear();
+        flagged.resize(ring.len(), false);
+        for &b in ring.iter() {
+            n += 1;
+            s1 += b;
+            s2 += b * b;
+        }
+        // Generalised ESD with the Pauta test: take out up to half the border, most deviant
+        // first; the outliers are the first `last + 1` taken out, `last` the latest step
+        // whose pixel was a Pauta outlier of what remained.
+        let (mut tn, mut t1, mut t2) = (n, s1, s2);
+        let mut order = [0usize; 8 * MAX_RADIUS];
+        let (mut taken, mut last) = (0, None);
+        while taken < ring.len() / 2 {
+            // The most deviant pixel not yet taken out (the first of equals).
+            let mut best: Option<(usize, i64)> = None;
+            for (i, &b) in ring.iter().enumerate() {
+                let d = (tn * b - t1).abs();
+                if !flagged[i] && best.is_none_or(|(_, bd)| d > bd) {
+                    best = Some((i, d));
+                }
+            }
+            let Some((i, _)) = best else { break };
+            let b = ring[i];
+            let (m, a, q) = (tn - 1, t1 - b, t2 - b * b);
+            if m == 0 {
+                break;
+            }
+            if pauta_outlier(b, m, a, q, k2) {
+                last = Some(taken);
+            }
+            flagged[i] = true;
+            order[taken] = i;
+            taken += 1;
+            (tn, t1, t2) = (m, a, q);
+        }
+        // Keep the flags of the outliers only, and their sums out of the clean ones.
+        for (j, &i) in order[..taken].iter().enumerate() {
+            if last.is_some_and(|l| j <= l) {
+                let b = ring[i];
+                n -= 1;
+                s1 -= b;
+                s2 -= b * b;
+            } else {
+                flagged[i] = false;
+            }
+        }
+        let any = last.is_some();
+        if !any {
+            r_final = r;
+            break;
+        }
+    }
+    if n > 0 && !pauta_outlier(z, n, s1, s2, k2) {
+        return z as u8;
+    }
+    window.clear();
+    let ri = r_final as isize;
+    for dy in -ri..=ri {
+        for dx in -ri..=ri {
+            window.push(at(dx, dy) as u8);
+        }
+    }
+    let mid = window.len() / 2;
+    *window.select_nth_unstable(mid).1
+}
+
+fn iamf_plane(px: &[u8], w: usize, h: usize, max_r: usize, k_sigma: f64) -> Vec<u8> {
+    let k2 = k_sigma * k_sigma;
+    let mut out = vec![0u8; w * h];
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            let mut ring = Vec::with_capacity(8 * max_r);
+            let mut flagged = Vec::with_capacity(8 * max_r);
+            let mut window = Vec::with_capacity((2 * max_r + 1) * (2 * max_r + 1));
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = iamf_pixel(
+                    px,
+                    w,
+                    h,
+                    x,
+                    y,
+                    max_r,
+                    k2,
+                    &mut ring,
+                    &mut flagged,
+                    &mut window,
+                );
+            }
+        });
+    out
+}
+
+/// Apply a plane filter to every channel of a gray or colour image (other layouts as RGB).
+fn per_channel(img: &DynamicImage, f: impl Fn(&[u8], usize, usize) -> Vec<u8>) -> DynamicImage {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    if w == 0 || h == 0 {
+        return img.clone();
+    }
+    if !img.color().has_color() {
+        let g = img.to_luma8();
+        let out = f(g.as_raw(), w, h);
+        return GrayImage::from_raw(w as u32, h as u32, out)
+            .map_or_else(|| img.clone(), Into::into);
+    }
+    let rgb = img.to_rgb8();
+    let planes: Vec<Vec<u8>> = (0..3)
+        .map(|c| {
+            let plane: Vec<u8> = rgb.as_raw().iter().skip(c).step_by(3).copied().collect();
+            f(&plane, w, h)
+        })
+        .collect();
+    let out: Vec<u8> = (0..w * h)
+        .flat_map(|i| [planes[0][i], planes[1][i], planes[2][i]])
+        .collect();
+    RgbImage::from_raw(w as u32, h as u32, out).map_or_else(|| img.clone(), Into::into)
+}
+
+/// The improved adaptive median filter on every frame, per channel (module docs); 8-bit gray
+/// or RGB out (other layouts are read as RGB).
+///
+/// # Example
+/// ```
+/// use reefmap::enhance::{IamfParams, improved_adaptive_median};
+/// let mut img = image::GrayImage::from_pixel(9, 9, image::Luma([100]));
+/// img.put_pixel(4, 4, image::Luma([255]));
+/// let out = improved_adaptive_median(&image::DynamicImage::ImageLuma8(img), &IamfParams::default());
+/// assert_eq!(out.to_luma8().get_pixel(4, 4).0, [100]);
+/// ```
+pub fn improved_adaptive_median(img: &DynamicImage, p: &IamfParams) -> DynamicImage {
+    let max_r = max_radius(p);
+    per_channel(img, |px, w, h| iamf_plane(px, w, h, max_r, p.k_sigma))
+}
+
+/// The `iamf` enhancement: [`classify`] with `p.sediment`, then the improved adaptive median
+/// on the frames that hold sediment; the others are returned untouched (a byte-identical
+/// copy).
+pub fn iamf(img: &DynamicImage, p: &IamfParams) -> DynamicImage {
+    if classify(img, &p.sediment).sediment {
+        improved_adaptive_median(img, p)
+    } else {
+        img.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    /// The IAMF by its definition, per pixel: lists of values, the statistics recomputed from
+    /// them for every test.
+    fn slow_iamf(img: &GrayImage, max_r: i64, k: f64) -> GrayImage {
+        let (w, h) = (i64::from(img.width()), i64::from(img.height()));
+        let at = |x: i64, y: i64| -> i64 {
+            i64::from(
+                img.get_pixel(x.clamp(0, w - 1) as u32, y.clamp(0, h - 1) as u32)
+                    .0[0],
+            )
+        };
+        let stats = |v: &[i64]| {
+            let n = v.len() as f64;
+            let mean = v.iter().sum::<i64>() as f64 / n;
+            let var = v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n;
+            (mean, var)
+        };
+        // |v - mean| > k sigma of `others`, in the exact integer form the filter uses (the
+        // float form decides the same except at exact ties, which the integer form settles).
+        let outlier = |v: i64, others: &[i64]| -> bool {
+            let n = others.len() as i64;
+            let s: i64 = others.iter().sum();
+            let q: i64 = others.iter().map(|o| o * o).sum();
+            let exact = pauta_outlier(v, n, s, q, k * k);
+            let (mean, var) = stats(others);
+            let float = (v as f64 - mean).abs() > k * var.sqrt();
+            if ((v as f64 - mean).abs() - k * var.sqrt()).abs() > 1e-6 {
+                assert_eq!(exact, float, "{v} {others:?}");
+            }
+            exact
+        };
+        GrayImage::from_fn(img.width(), img.height(), |x, y| {
+            let (x, y) = (i64::from(x), i64::from(y));
+            let z = at(x, y);
+            let mut clean: Vec<i64> = Vec::new();
+            let mut r_final = max_r;
+            for r in 1..=max_r {
+                let mut border: Vec<i64> = ring_offsets(r as isize)
+                    .map(|(dx, dy)| at(x + dx as i64, y + dy as i64))
+                    .collect();
+                clean.extend(&border);
+                // Take out the most deviant half of the border one by one, testing each
+                // against what remains; the outliers are all taken out up to the last that
+                // failed the test.
+                let mut remaining = clean.clone();
+                let mut taken: Vec<i64> = Vec::new();
+                let mut last = None;
+                while taken.len() < (8 * r as usize) / 2 {
+                    // |b - mean| times n, in integers (ties as the filter breaks them).
+                    let (n, sum) = (remaining.len() as i64, remaining.iter().sum::<i64>());
+                    let dev = |b: i64| (n * b - sum).abs();
+                    let mut i = 0;
+                    for j in 1..border.len() {
+                        if dev(border[j]) > dev(border[i]) {
+                            i = j;
+                        }
+                    }
+                    let b = border.remove(i);
+                    let pos = remaining.iter().position(|&c| c == b).unwrap();
+                    remaining.remove(pos);
+                    if remaining.is_empty() {
+                        break;
+                    }
+                    if outlier(b, &remaining) {
+                        last = Some(taken.len());
+                    }
+                    taken.push(b);
+                }
+                let any = last.is_some();
+                if let Some(l) = last {
+                    for b in &taken[..=l] {
+                        let pos = clean.iter().position(|c| c == b).unwrap();
+                        clean.remove(pos);
+                    }
+                }
+                if !any {
+                    r_final = r;
+                    break;
+                }
+            }
+            if !clean.is_empty() && !outlier(z, &clean) {
+                return image::Luma([z as u8]);
+            }
+            let mut all: Vec<i64> = (-r_final..=r_final)
+                .flat_map(|dy| (-r_final..=r_final).map(move |dx| at(x + dx, y + dy)))
+                .collect();
+            all.sort_unstable();
+            image::Luma([all[all.len() / 2] as u8])
+        })
+    }
+
+    /// A smooth random texture with salt-and-pepper impulses at `density`.
+    fn noisy_gray(w: u32, h: u32, density: f64, seed: u64) -> (GrayImage, GrayImage) {
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed);
+        let clean = GrayImage::from_fn(w, h, |x, y| {
+            let v = 110.0 + 40.0 * (x as f64 * 0.21).sin() * (y as f64 * 0.17).cos();
+            image::Luma([(v + rng.random_range(-3.0..3.0)) as u8])
+        });
+        let mut noisy = clean.clone();
+        for p in noisy.pixels_mut() {
+            if rng.random_bool(density) {
+                p.0[0] = if rng.random_bool(0.5) { 0 } else { 255 };
+            }
+        }
+        (clean, noisy)
+    }
+
+    #[test]
+    fn iamf_equals_the_slow_definition() {
+        for (w, h, seed) in [(1, 1, 1), (2, 5, 2), (17, 13, 3), (33, 21, 4)] {
+            let (_, noisy) = noisy_gray(w, h, 0.1, seed);
+            // Also pure random images (every window textured).
+            let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed + 50);
+            let random =
+                GrayImage::from_fn(w, h, |_, _| image::Luma([rng.random_range(0..=255u8)]));
+            for img in [noisy, random] {
+                for max_window in [3, 5, 7] {
+                    let p = IamfParams {
+                        max_window,
+                        ..IamfParams::default()
+                    };
+                    let fast = improved_adaptive_median(&DynamicImage::ImageLuma8(img.clone()), &p);
+                    assert_eq!(
+                        fast.to_luma8(),
+                        slow_iamf(&img, i64::from(max_window / 2), 3.0),
+                        "{w}x{h} window {max_window}"
+                    );
+                }
+            }
+        }
+        // Colour: each channel alone.
+        let (_, a) = noisy_gray(23, 17, 0.08, 8);
+        let (_, b) = noisy_gray(23, 17, 0.08, 9);
+        let (_, c) = noisy_gray(23, 17, 0.08, 10);
+        let rgb = RgbImage::from_fn(23, 17, |x, y| {
+            image::Rgb([
+                a.get_pixel(x, y).0[0],
+                b.get_pixel(x, y).0[0],
+                c.get_pixel(x, y).0[0],
+            ])
+        });
+        let out = improved_adaptive_median(&DynamicImage::ImageRgb8(rgb), &IamfParams::default());
+        assert_eq!(out.color(), image::ColorType::Rgb8);
+        let out = out.to_rgb8();
+        for (c, plane) in [a, b, c].iter().enumerate() {
+            let expected = slow_iamf(plane, 3, 3.0);
+            assert!(
+                out.enumerate_pixels()
+                    .all(|(x, y, p)| p.0[c] == expected.get_pixel(x, y).0[0]),
+                "channel {c}"
+            );
+        }
+    }
+
+    #[test]
+    fn parallel_rows_equal_one_thread() {
+        let (_, noisy) = noisy_gray(160, 120, 0.1, 21);
+        let img = DynamicImage::ImageLuma8(noisy);
+        let many = improved_adaptive_median(&img, &IamfParams::default());
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let one = pool.install(|| improved_adaptive_median(&img, &IamfParams::default()));
+        assert_eq!(many, one);
+    }
+
+    #[test]
+    fn salt_and_pepper_is_removed_to_a_bound() {
+        for density in [0.05, 0.1, 0.2] {
+            let (clean, noisy) = noisy_gray(120, 90, density, 31);
+            let out = improved_adaptive_median(
+                &DynamicImage::ImageLuma8(noisy.clone()),
+                &IamfParams::default(),
+            )
+            .to_luma8();
+            let mae = |a: &GrayImage| {
+                a.pixels()
+                    .zip(clean.pixels())
+                    .map(|(p, q)| f64::from(p.0[0].abs_diff(q.0[0])))
+                    .sum::<f64>()
+                    / f64::from(a.width() * a.height())
+            };
+            let impulses_left = out
+                .pixels()
+                .zip(clean.pixels())
+                .filter(|(p, q)| p.0[0].abs_diff(q.0[0]) > 40)
+                .count() as f64
+                / f64::from(out.width() * out.height());
+            let (before, after) = (mae(&noisy), mae(&out));
+            // Measured (mean absolute error against the clean image, levels): 5 %: 6.4 -> 0.15,
+            // 10 %: 12.9 -> 0.32, 20 %: 25.7 -> 1.01; pixels off by more than 40 levels after:
+            // 0, 0.02 %, 0.3 %.
+            assert!(
+                after < 0.06 * before && after < 1.5,
+                "{density}: {before} -> {after}"
+            );
+            assert!(
+                impulses_left < 0.01,
+                "{density}: {impulses_left} off by > 40 left"
+            );
+        }
+    }
+
+    /// A reef-like blue-green texture (no brown).
+    fn reef(w: u32, h: u32, seed: u64) -> RgbImage {
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed);
+        RgbImage::from_fn(w, h, |x, y| {
+            let t = 0.5 + 0.5 * ((x as f64 * 0.3).sin() * (y as f64 * 0.23).cos());
+            let n = rng.random_range(-12.0..12.0);
+            image::Rgb([
+                (30.0 + 40.0 * t + n) as u8,
+                (90.0 + 70.0 * t + n) as u8,
+                (100.0 + 60.0 * t + n) as u8,
+            ])
+        })
+    }
+
+    #[test]
+    fn a_brown_cloud_above_is_sediment_and_a_clean_reef_is_not() {
+        let p = SedimentParams::default();
+        let clean = reef(160, 120, 1);
+        let v = classify(&DynamicImage::ImageRgb8(clean.clone()), &p);
+        assert!(!v.sediment && v.weighted_fraction < 0.01, "{v:?}");
+        // A soft brown-grey cloud over the upper middle, blended over the reef.
+        let mut cloudy = clean.clone();
+        for (x, y, px) in cloudy.enumerate_pixels_mut() {
+            let d = ((x as f32 - 80.0) / 50.0).hypot((y as f32 - 35.0) / 30.0);
+            let a = (2.0 * (1.0 - d)).clamp(0.0, 0.85);
+            let brown = [150.0, 128.0, 100.0];
+            px.0 = std::array::from_fn(|c| (f32::from(px.0[c]) * (1.0 - a) + brown[c] * a) as u8);
+        }
+        let v = classify(&DynamicImage::ImageRgb8(cloudy.clone()), &p);
+        assert!(v.sediment && v.weighted_fraction > 0.1, "{v:?}");
+        // The same cloud low in the frame weighs less.
+        let flipped = image::imageops::flip_vertical(&cloudy);
+        let low = classify(&DynamicImage::ImageRgb8(flipped), &p);
+        assert!(low.weighted_fraction < v.weighted_fraction, "{low:?} {v:?}");
+        // iamf: the clean frame passes untouched, the cloudy one is filtered.
+        let ip = IamfParams::default();
+        let clean_img = DynamicImage::ImageRgb8(clean);
+        assert_eq!(iamf(&clean_img, &ip).as_bytes(), clean_img.as_bytes());
+        let cloudy_img = DynamicImage::ImageRgb8(cloudy);
+        assert_eq!(
+            iamf(&cloudy_img, &ip),
+            improved_adaptive_median(&cloudy_img, &ip)
+        );
+    }
+
+    #[test]
+    fn gray_rule_flags_a_flat_haze_and_not_texture() {
+        let p = SedimentParams {
+            gray: GrayRule::Texture,
+            ..SedimentParams::default()
+        };
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(4);
+        let textured =
+            GrayImage::from_fn(120, 90, |_, _| image::Luma([rng.random_range(60..200u8)]));
+        let v = classify(&DynamicImage::ImageLuma8(textured.clone()), &p);
+        assert!(!v.sediment && v.weighted_fraction < 0.01, "{v:?}");
+        let haze = GrayImage::from_fn(120, 90, |x, _| image::Luma([(120 + x % 3) as u8]));
+        let v = classify(&DynamicImage::ImageLuma8(haze), &p);
+        assert!(v.sediment && v.weighted_fraction > 0.99, "{v:?}");
+        let always = SedimentParams {
+            gray: GrayRule::AlwaysFilter,
+            ..p
+        };
+        let img = DynamicImage::ImageLuma8(textured);
+        assert!(classify(&img, &always).sediment);
+        let textured_only = IamfParams {
+            sediment: p,
+            ..IamfParams::default()
+        };
+        let out = iamf(&img, &textured_only);
+        assert_eq!(out.as_bytes(), img.as_bytes());
+        // The default filters every gray frame.
+        assert_eq!(SedimentParams::default().gray, GrayRule::AlwaysFilter);
+        assert_eq!(
+            iamf(&img, &IamfParams::default()),
+            improved_adaptive_median(&img, &IamfParams::default())
+        );
+    }
+
+    #[test]
+    fn sizes_and_types_are_kept() {
+        let p = IamfParams::default();
+        for img in [
+            DynamicImage::ImageLuma8(GrayImage::new(7, 3)),
+            DynamicImage::ImageRgb8(RgbImage::new(5, 9)),
+            DynamicImage::ImageLuma8(GrayImage::new(0, 0)),
+        ] {
+            let out = improved_adaptive_median(&img, &p);
+            assert_eq!(
+                (out.width(), out.height(), out.color()),
+                (img.width(), img.height(), img.color())
+            );
+        }
+        assert_eq!(
+            classify(
+                &DynamicImage::ImageLuma8(GrayImage::new(0, 0)),
+                &SedimentParams::default()
+            )
+            .weighted_fraction,
+            0.0
+        );
+    }
+
+    #[test]
+    fn otsu_splits_two_clusters() {
+        let v: Vec<f64> = (0..50)
+            .map(|i| 0.01 + 0.0005 * f64::from(i))
+            .chain((0..20).map(|i| 0.3 + 0.002 * f64::from(i)))
+            .collect();
+        let t = otsu_threshold(&v);
+        assert!(t > 0.04 && t < 0.3, "{t}");
+    }
+
+    /// Scores the classifier on simulated dives against their `sim.json`: set
+    /// `REEFMAP_SEDIMENT_DIVES` to a comma-separated list of dive folders and run
+    /// `cargo test --release --lib score_dives -- --ignored --nocapture`. Prints per dive and
+    /// camera the confusion counts, accuracy, precision and recall, and Otsu's threshold of
+    /// the fractions (how the default thresholds were chosen, on the training dives only).
+    #[test]
+    #[ignore = "needs simulated dives in REEFMAP_SEDIMENT_DIVES"]
+    fn score_dives() {
+        let dives = std::env::var("REEFMAP_SEDIMENT_DIVES").expect("REEFMAP_SEDIMENT_DIVES");
+        let gray = match std::env::var("REEFMAP_SEDIMENT_GRAY").as_deref() {
+            Ok("texture") => GrayRule::Texture,
+            Ok("relative") => GrayRule::RelativeTexture,
+            _ => SedimentParams::default().gray,
+        };
+        let p = SedimentParams {
+            gray,
+            ..SedimentParams::default()
+        };
+        let mut pooled: Vec<(f64, bool)> = Vec::new();
+        for dive in dives.split(',') {
+            let dive = std::path::Path::new(dive);
+            let sim: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(dive.join("sim.json")).unwrap()).unwrap();
+            let cams = sim["cameras"].as_u64().unwrap();
+            let mut all = Vec::new();
+            for c in 0..cams {
+                let cam = format!("cam{c}");
+                let truth: Vec<u64> = sim["sediment_frames"][&cam]
+                    .as_array()
+                    .map(|a| a.iter().map(|v| v.as_u64().unwrap()).collect())
+                    .unwrap_or_default();
+                let mut files: Vec<_> =
+                    std::fs::read_dir(dive.join("mav0").join(&cam).join("data"))
+                        .unwrap()
+                        .map(|e| e.unwrap().path())
+                        .collect();
+                files.sort();
+                let (mut tp, mut fp, mut tn, mut fn_) = (0, 0, 0, 0);
+                let mut fractions = Vec::new();
+                for (k, f) in files.iter().enumerate() {
+                    let img = image::open(f).unwrap();
+                    let v = classify(&img, &p);
+                    fractions.push(v.weighted_fraction);
+                    let t = truth.contains(&(k as u64));
+                    match (v.sediment, t) {
+                        (true, true) => tp += 1,
+                        (true, false) => fp += 1,
+                        (false, false) => tn += 1,
+                        (false, true) => fn_ += 1,
+                    }
+                    all.push((v.weighted_fraction, t));
+                }
+                let n = f64::from(tp + fp + tn + fn_);
+                let ratio = |a: i32, b: i32| {
+                    if b == 0 {
+                        f64::NAN
+                    } else {
+                        f64::from(a) / f64::from(b)
+                    }
+                };
+                println!(
+                    "{} {cam}: frames {} truth {} tp {tp} fp {fp} tn {tn} fn {fn_} accuracy {:.3} precision {:.3} recall {:.3} otsu {:.4}",
+                    dive.display(),
+                    files.len(),
+                    truth.len(),
+                    f64::from(tp + tn) / n,
+                    ratio(tp, tp + fp),
+                    ratio(tp, tp + fn_),
+                    otsu_threshold(&fractions),
+                );
+            }
+            let max_clean = all.iter().filter(|a| !a.1).map(|a| a.0).fold(0.0, f64::max);
+            let min_sed = all.iter().filter(|a| a.1).map(|a| a.0).fold(1.0, f64::min);
+            println!(
+                "{}: largest clean fraction {max_clean:.4}, smallest sediment fraction {min_sed:.4}, otsu of all cameras {:.4}",
+                dive.display(),
+                otsu_threshold(&all.iter().map(|a| a.0).collect::<Vec<_>>())
+            );
+            pooled.extend(all);
+        }
+        let fractions: Vec<f64> = pooled.iter().map(|a| a.0).collect();
+        let best = (0..=400)
+            .map(|i| f64::from(i) * 0.0025)
+            .map(|t| (pooled.iter().filter(|a| (a.0 >= t) == a.1).count(), t))
+            .max_by(|a, b| a.0.cmp(&b.0).then(b.1.total_cmp(&a.1)))
+            .unwrap();
+        println!(
+            "all dives: otsu {:.4}; most accurate threshold {:.4} ({} of {} frames)",
+            otsu_threshold(&fractions),
+            best.1,
+            best.0,
+            pooled.len()
+        );
+    }
+
+    #[test]
+    fn hsv_matches_the_textbook() {
+        assert_eq!(hsv([255, 0, 0]), (0.0, 1.0, 1.0));
+        assert_eq!(hsv([0, 255, 0]).0, 120.0);
+        assert_eq!(hsv([0, 0, 255]).0, 240.0);
+        assert_eq!(hsv([255, 0, 255]).0, 300.0);
+        let (h, s, v) = hsv([150, 130, 110]);
+        assert!(
+            (h - 30.0).abs() < 1e-4
+                && (s - 40.0 / 150.0).abs() < 1e-6
+                && (v - 150.0 / 255.0).abs() < 1e-6
+        );
+        assert_eq!(hsv([90, 90, 90]), (0.0, 0.0, 90.0 / 255.0));
+    }
+}
