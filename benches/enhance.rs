@@ -5,9 +5,9 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use reefmap::enhance::{
-    AdaptiveMedianParams, ClaheParams, DcpParams, EnhanceParams, HazeLinesParams, MedianParams,
-    Method, adaptive_median, clahe, clahe_gray, dehaze, enhance as run_method, haze_lines,
-    mean_gradient, median, psnr, ssim, uciqe, uiqm,
+    AdaptiveMedianParams, ClaheParams, DcpParams, EnhanceParams, HazeLinesParams, IamfParams,
+    MedianParams, Method, adaptive_median, clahe, clahe_gray, dehaze, enhance as run_method,
+    haze_lines, iamf, improved_adaptive_median, mean_gradient, median, psnr, ssim, uciqe, uiqm,
 };
 use reefmap::sim::pair::ideal_pair;
 
@@ -67,6 +67,16 @@ fn enhance(c: &mut Criterion) {
         }
     }
     group.sample_size(30);
+    // The sediment pipeline: iamf classifies first (the blue-green colour frame is clean and
+    // passes through; gray frames are always filtered), improved_adaptive_median always filters.
+    for (name, img) in [("gray", &gray), ("rgb", &rgb)] {
+        group.bench_function(format!("iamf/{name}/640x480"), |b| {
+            b.iter(|| iamf(img, &IamfParams::default()))
+        });
+        group.bench_function(format!("improved_adaptive_median/{name}/640x480"), |b| {
+            b.iter(|| improved_adaptive_median(img, &IamfParams::default()))
+        });
+    }
     let (a, b2) = (
         image::DynamicImage::ImageLuma8(pair.left.clone()),
         image::DynamicImage::ImageLuma8(pair.right.clone()),

@@ -66,6 +66,8 @@ struct StudyRow {
 
 /// One input image and where its output goes.
 struct Job {
+    /// A recording's camera and the image's index in it.
+    camera: Option<(String, usize)>,
     input: PathBuf,
     /// The name the reference is looked up by (the file stem).
     stem: String,
@@ -98,7 +100,61 @@ struct Report {
     mean_gradient: f64,
     uciqe: f64,
     uiqm: f64,
+    /// With `iamf` on a simulated dive whose `sim.json` lists `sediment_frames`: the
+    /// classifier's verdicts against them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sediment: Option<SedimentScore>,
     per_image: Vec<ImageScore>,
+}
+
+/// The sediment classifier against a simulated dive's truth (every camera's frames).
+#[derive(Debug, Default, Serialize)]
+struct SedimentScore {
+    frames: usize,
+    true_positive: usize,
+    false_positive: usize,
+    true_negative: usize,
+    false_negative: usize,
+    accuracy: f64,
+    /// `None` when no frame was judged to hold sediment.
+    precision: Option<f64>,
+    /// `None` when no frame holds sediment.
+    recall: Option<f64>,
+}
+
+impl SedimentScore {
+    fn add(&mut self, predicted: bool, truth: bool) {
+        self.frames += 1;
+        match (predicted, truth) {
+            (true, true) => self.true_positive += 1,
+            (true, false) => self.false_positive += 1,
+            (false, false) => self.true_negative += 1,
+            (false, true) => self.false_negative += 1,
+        }
+    }
+
+    fn finish(mut self) -> Self {
+        let ratio = |a: usize, b: usize| (b > 0).then(|| a as f64 / b as f64);
+        self.accuracy = ratio(self.true_positive + self.true_negative, self.frames).unwrap_or(0.0);
+        self.precision = ratio(self.true_positive, self.true_positive + self.false_positive);
+        self.recall = ratio(self.true_positive, self.true_positive + self.false_negative);
+        self
+    }
+}
+
+/// A simulated dive's `sediment_frames` (camera name to frame indices), when `input` is one.
+fn sediment_truth(input: &Path) -> anyhow::Result<Option<std::collections::HashMap<String, Vec<usize>>>> {
+    let json = input.join("sim.json");
+    if !json.is_file() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&json).map_err(|e| bad_input(&json, e))?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad_input(&json, e))?;
+    let Some(frames) = value.get("sediment_frames") else {
+        return Ok(None);
+    };
+    let frames = serde_json::from_value(frames.clone()).map_err(|e| bad_input(&json, e))?;
+    Ok(Some(frames))
 }
 
 fn is_image(path: &Path) -> bool {
@@ -135,6 +191,7 @@ fn is_recording(dir: &Path) -> bool {
 fn jobs(input: &Path, out: &Path) -> anyhow::Result<Vec<Job>> {
     if input.is_file() {
         return Ok(vec![Job {
+            camera: None,
             input: input.to_path_buf(),
             stem: stem(input),
             output: out.join(format!("{}.png", stem(input))),
@@ -149,7 +206,8 @@ fn jobs(input: &Path, out: &Path) -> anyhow::Result<Vec<Job>> {
         rec.cameras
             .iter()
             .flat_map(|cam| {
-                cam.entries.iter().map(move |e| Job {
+                cam.entries.iter().enumerate().map(move |(i, e)| Job {
+                    camera: Some((cam.name.clone(), i)),
                     input: e.path.clone(),
                     stem: stem(&e.path),
                     output: out.join(&cam.name).join(format!("{}.png", stem(&e.path))),
@@ -160,6 +218,7 @@ fn jobs(input: &Path, out: &Path) -> anyhow::Result<Vec<Job>> {
         folder_images(input)?
             .into_iter()
             .map(|p| Job {
+                camera: None,
                 stem: stem(&p),
                 output: out.join(format!("{}.png", stem(&p))),
                 input: p,
@@ -283,6 +342,8 @@ impl Args {
             None => None,
         };
         let params = EnhanceParams::default();
+        let truth = if method == Method::Iamf { sediment_truth(&self.input)? } else { None };
+        let mut sediment = truth.as_ref().map(|_| SedimentScore::default());
         let mut pass_ms = vec![0.0; self.repeat];
         let mut scores = Vec::with_capacity(jobs.len());
         for job in &jobs {
@@ -297,6 +358,13 @@ impl Args {
                 }
                 None => None,
             };
+            if let (Some(score), Some(truth), Some((camera, index))) =
+                (sediment.as_mut(), truth.as_ref(), job.camera.as_ref())
+            {
+                let verdict = crate::enhance::classify(&img, &params.iamf.sediment);
+                let holds = truth.get(camera).is_some_and(|f| f.contains(index));
+                score.add(verdict.sediment, holds);
+            }
             let mut out = None;
             let mut times = Vec::with_capacity(self.repeat);
             for pass in &mut pass_ms {
@@ -354,6 +422,7 @@ impl Args {
             mean_gradient: mean(scores.iter().map(|s| s.mean_gradient)),
             uciqe: mean(scores.iter().map(|s| s.uciqe)),
             uiqm: mean(scores.iter().map(|s| s.uiqm)),
+            sediment: sediment.map(SedimentScore::finish),
             per_image: scores,
         };
         if self.json {
@@ -373,6 +442,16 @@ impl Args {
                 report.uciqe,
                 report.uiqm
             );
+            if let Some(s) = &report.sediment {
+                let pct = |v: Option<f64>| v.map_or_else(|| "-".into(), |v| format!("{:.1} %", 100.0 * v));
+                println!(
+                    "sediment classifier against sim.json: {} frames, accuracy {}, precision {}, recall {}",
+                    s.frames,
+                    pct(Some(s.accuracy)),
+                    pct(s.precision),
+                    pct(s.recall)
+                );
+            }
         }
         Ok(())
     }

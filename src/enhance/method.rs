@@ -14,6 +14,7 @@ use super::dcp::{DcpParams, dehaze};
 use super::hazelines::{HazeLinesError, HazeLinesParams, haze_lines};
 use super::histeq::{HistEq, hist_eq};
 use super::median::{AdaptiveMedianParams, MedianError, MedianParams, median};
+use super::sediment::{IamfParams, iamf};
 
 /// An enhancement method, by its command-line name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize)]
@@ -45,6 +46,8 @@ pub enum Method {
     HistEqYcbcr,
     /// Hue / channel-gain correction: channel means raised to the strongest.
     HueGain,
+    /// Sediment classification, then the improved adaptive median on sediment frames.
+    Iamf,
     /// Haze-lines dehazing (Berman et al. 2016; seconds per 640x480 frame: offline only).
     HazeLines,
     /// Underwater haze lines (Berman et al. 2020: per-channel attenuation by water type).
@@ -53,7 +56,7 @@ pub enum Method {
 
 impl Method {
     /// Every method, in PRODUCT.md's order.
-    pub const ALL: [Method; 15] = [
+    pub const ALL: [Method; 16] = [
         Method::None,
         Method::Clahe,
         Method::Median,
@@ -67,6 +70,7 @@ impl Method {
         Method::HistEqHsv,
         Method::HistEqYcbcr,
         Method::HueGain,
+        Method::Iamf,
         Method::HazeLines,
         Method::HazeLinesUw,
     ];
@@ -87,6 +91,7 @@ impl Method {
             Method::HistEqHsv => "hist-eq-hsv",
             Method::HistEqYcbcr => "hist-eq-ycbcr",
             Method::HueGain => "hue-gain",
+            Method::Iamf => "iamf",
             Method::HazeLines => "haze-lines",
             Method::HazeLinesUw => "haze-lines-uw",
         }
@@ -110,6 +115,7 @@ pub struct EnhanceParams {
     /// The percentile of `white-patch-p99`.
     pub white_patch_percentile: f64,
     pub haze_lines: HazeLinesParams,
+    pub iamf: IamfParams,
 }
 
 impl Default for EnhanceParams {
@@ -121,6 +127,7 @@ impl Default for EnhanceParams {
             dcp: DcpParams::default(),
             white_patch_percentile: 99.0,
             haze_lines: HazeLinesParams::default(),
+            iamf: IamfParams::default(),
         }
     }
 }
@@ -182,6 +189,7 @@ pub fn enhance(
         Method::HistEqHsv => hist_eq(img, HistEq::Hsv),
         Method::HistEqYcbcr => hist_eq(img, HistEq::Ycbcr),
         Method::HueGain => white_balance(img, Balance::ChannelGain),
+        Method::Iamf => iamf(img, &params.iamf),
         Method::HazeLines => haze_lines(img, &params.haze_lines, false)?,
         Method::HazeLinesUw => haze_lines(img, &params.haze_lines, true)?,
     })

@@ -1,23 +1,26 @@
-//! Underwater image enhancement and the image metrics that score it (issue 14, in progress).
+//! Underwater image enhancement and the image metrics that score it (issue 14).
 //!
 //! The monocular path of the underwater-SLAM literature enhances every frame before tracking;
 //! researchers compare the methods by full-reference metrics against reference images and by
 //! what they do to feature matching. This module holds one file per method family, each with
 //! its own parameters struct (`Default` = the papers' values), 8-bit in and out:
 //!
-//! - [`balance`]: gray-world, white-patch and percentile white-patch balance;
+//! - [`balance`]: gray-world, white-patch, percentile white-patch balance and the hue /
+//!   channel-gain correction;
 //! - [`clahe`]: contrast-limited adaptive histogram equalisation as OpenCV's
-//!   `createCLAHE(clipLimit, tileGridSize)->apply` computes it (gray images so far);
+//!   `createCLAHE(clipLimit, tileGridSize)->apply` computes it, on L of Lab for colour;
 //! - [`dcp`]: dark channel prior dehazing with guided filtering, and its underwater variant;
 //! - [`hazelines`]: haze-lines (non-local) dehazing, a weighted-least-squares transmission,
 //!   and its underwater variant choosing among Jerlov water types;
 //! - [`histeq`]: histogram equalisation per RGB channel, on V of HSV and on Y of YCbCr;
+//! - [`lab`]: sRGB to CIE Lab and back (OpenCV's 8-bit encoding);
 //! - [`median`]: the square median (`medianBlur`) and the adaptive median filter;
-//! - [`metrics`]: PSNR and SSIM as scikit-image computes them.
-//!
-//! Still to come (issue 14): CLAHE on L of Lab for colour, hue-gain correction, the sediment
-//! classifier and the improved adaptive median, mean gradient, UCIQE, UIQM, `reefmap enhance`,
-//! `process --enhance` and the feature-matching study.
+//! - [`sediment`]: the near-bottom sediment pipeline (`iamf`): HSV sediment classification with
+//!   row weights, then the improved adaptive median (Pauta-criterion window growth) on the
+//!   frames that hold sediment only;
+//! - [`method`]: the methods by their command-line names, [`enhance`] runs one;
+//! - [`metrics`]: PSNR and SSIM as scikit-image computes them; [`quality`]: the no-reference
+//!   mean gradient, UCIQE and UIQM.
 
 pub mod balance;
 pub mod clahe;
@@ -29,6 +32,7 @@ pub mod median;
 pub mod method;
 pub mod metrics;
 pub mod quality;
+pub mod sediment;
 
 pub use balance::{Balance, white_balance};
 pub use clahe::{ClaheParams, clahe, clahe_gray};
@@ -39,6 +43,9 @@ pub use median::{AdaptiveMedianParams, MedianError, MedianParams, adaptive_media
 pub use method::{EnhanceError, EnhanceParams, Method, enhance};
 pub use metrics::{MetricsError, psnr, ssim};
 pub use quality::{Uiqm, mean_gradient, uciqe, uiqm};
+pub use sediment::{
+    GrayRule, IamfParams, SedimentParams, SedimentVerdict, classify, iamf, improved_adaptive_median,
+};
 
 /// `x` in `[0, 255]` rounded to the nearest level, ties to even (`cvRound`, as OpenCV's
 /// look-up tables round), clamped: adding and taking away 1.5 * 2^23 leaves an `f32` in
