@@ -50,7 +50,7 @@
 //! [`PATTERN_SEED`] and Box-Muller, both written here, so the pattern is the same on every
 //! machine and in every version of reefmap's dependencies: descriptors stored for loop closure
 //! stay comparable. It has not been learnt for low correlation as the ORB paper's (rBRIEF) was,
-//! so its bits are somewhat more correlated than OpenCV's.
+//! so its bits may be more correlated than OpenCV's (not measured).
 //!
 //! # Matching
 //!
