@@ -43,8 +43,22 @@
 //! the 3 px bound. The ratio test is the only filter (no geometric verification), as in the
 //! papers' measure, so on the simulated dives most errors are plain mismatches: the tests'
 //! dive has error rates of 0.52 and 0.73 at 0.5 s and 1 s apart, with a median error of 4 px
-//! but an upper quartile of 56 px (why was not measured; a likely cause: the diver's lamp
-//! moves with the camera, so the reef's shading changes from frame to frame). OpenCV 5.1's ORB
+//! but an upper quartile of 56 px. The check itself is not biased: the sub-pixel NCC position
+//! of image patches sits 0.01 px (median per axis) from the transfer, 97 % within 1 px, on the
+//! 1024x768 clear dive 20 frames apart (test `the_truth_transfer_has_no_sub_pixel_bias`). On
+//! that dive (`simulate --rig aquasensor-v2 --seconds 6`) the errors at 20 frames are far off,
+//! not just past 3 px: of the checked matches 20 % are within 1 px, 9 % 1-2, 1.6 % 2-3, 1.0 %
+//! 3-5, 0.8 % 5-10 and 68 % beyond 10 px (the errors' median 408 px). What they are, measured:
+//! matches on bright things that move, marine snow (flakes that all look alike) and the
+//! fishes' pale bands (42 % of the errors there, 1 of the 354 correct matches, have a grey
+//! level above 170 within 4 px; 82 % of the errors on the turbid dive), and on the sand's fine
+//! speckle an ill-conditioned orientation (at grid pixels the intensity centroid of the 31 px
+//! disc lies a median 0.17 px from its centre, and the angle moves a median 19 deg between
+//! frames 20 apart while the camera turns 0.4 deg about its axis) that decorrelates the
+//! steered BRIEF (true keypoint pairs a median 50 bits apart, 22 one frame apart; the nearest
+//! neighbour at 37-41). Only 22 % of the features have a counterpart detected within 3 px 20
+//! frames later. Unsteered descriptors (angle 0; a trial, not an option) lower the rates to
+//! 0.50 and 0.73. OpenCV 5.1's ORB
 //! (`ORB_create(1000)`, the same ratio test), checked by this same code on the same 1024x768
 //! dive, has error rates within a few points of reefmap's (0.63 and 0.89 against 0.69 and
 //! 0.88 at 20 and 30 frames), with fewer matches.
@@ -614,10 +628,10 @@ mod tests {
         // 0.8, 78 and 54 matches a pair, error rates 0.52 and 0.73. The errors are mismatches,
         // not rounding: their median is 4 px but their upper quartile 56 px, and they have a
         // larger mean Hamming distance (28-38 bits) than the matches within 3 px (15-21 bits)
-        // (a likely cause, not measured: the lamp moves with the diver, so the shading of the
-        // reef changes between frames), and the ratio test alone (no geometric check) keeps
-        // many of them. The bounds leave room for small changes of the detector, not for a
-        // broken check.
+        // (on the study's 1024x768 dive: marine-snow flakes matched to one another and the
+        // sand speckle's unstable orientation, see the module docs), and the ratio test alone
+        // (no geometric check) keeps many of them. The bounds leave room for small changes of
+        // the detector, not for a broken check.
         let (short, long) = (&result.intervals[0], &result.intervals[1]);
         assert!(
             short.success_rate >= 0.9 && long.success_rate >= 0.7,
@@ -742,6 +756,102 @@ mod tests {
             n > 300 && at > 0.6 && at > beside + 0.3,
             "NCC {at} at, {beside} beside ({n})"
         );
+    }
+
+    /// Median (x, y) offset, in pixels, of where the images put the patches of grid pixels of
+    /// frame `ka` in frame `kb` (the best NCC within 4 px of the transfer, refined to a
+    /// sub-pixel by a parabola per axis) from where `truth` transfers them, and the fraction
+    /// of them within 1 px; only patches whose best NCC exceeds 0.8 count.
+    fn transfer_offsets(
+        dive: &Path,
+        truth: &Truth,
+        ka: usize,
+        kb: usize,
+        shift: f64,
+    ) -> (f64, f64, f64, usize) {
+        let recording = read_euroc(dive, &ReadOptions::default()).unwrap();
+        let entries = &recording.cameras[0].entries;
+        let ia = read_image(&entries[ka].path).unwrap().to_luma8();
+        let ib = read_image(&entries[kb].path).unwrap().to_luma8();
+        let pa = truth.pose_at(entries[ka].t_ns).unwrap();
+        let pb = truth.pose_at(entries[kb].t_ns).unwrap();
+        let s = 4_i64;
+        let (mut dx, mut dy, mut within) = (Vec::new(), Vec::new(), 0);
+        for y in (20..250).step_by(8) {
+            for x in (20..460).step_by(8) {
+                let Transfer::Pixel(q) =
+                    truth.transfer(&pa, &Vector2::new(f64::from(x), f64::from(y)), &pb)
+                else {
+                    continue;
+                };
+                let q = q + Vector2::new(shift, shift);
+                let q0 = (q.x.round() as i64, q.y.round() as i64);
+                let a = (i64::from(x), i64::from(y));
+                let score = |ox: i64, oy: i64| ncc(&ia, a, &ib, (q0.0 + ox, q0.1 + oy));
+                let mut best = (f64::MIN, 0, 0);
+                for oy in -s..=s {
+                    for ox in -s..=s {
+                        if let Some(c) = score(ox, oy)
+                            && c > best.0
+                        {
+                            best = (c, ox, oy);
+                        }
+                    }
+                }
+                let (c, ox, oy) = best;
+                if c < 0.8 || ox.abs() == s || oy.abs() == s {
+                    continue;
+                }
+                let (Some(l), Some(r), Some(u), Some(d)) = (
+                    score(ox - 1, oy),
+                    score(ox + 1, oy),
+                    score(ox, oy - 1),
+                    score(ox, oy + 1),
+                ) else {
+                    continue;
+                };
+                let vertex = |m: f64, p: f64| 0.5 * (m - p) / (m - 2.0 * c + p).min(-1e-9);
+                let ex = (q0.0 + ox) as f64 + vertex(l, r) - q.x;
+                let ey = (q0.1 + oy) as f64 + vertex(u, d) - q.y;
+                within += usize::from(ex.hypot(ey) <= 1.0);
+                dx.push(ex);
+                dy.push(ey);
+            }
+        }
+        let n = dx.len();
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        (median(dx), median(dy), within as f64 / n as f64, n)
+    }
+
+    #[test]
+    fn the_truth_transfer_has_no_sub_pixel_bias() {
+        // The check of the study counts a match off by 3 px as an error, so the transfer must
+        // be far more accurate than that: a half-pixel convention slip (pixel centres at
+        // integers in the renderer, the camera model and the keypoints) or a pose a frame off
+        // would bias it. On the images themselves, the sub-pixel NCC position of the patch
+        // around a grid pixel of frame 0 sits within 0.1 px (median per axis) of the transfer,
+        // 1 frame and 8 frames later (measured: 0.00-0.03 px; on the 1024x768 clear dive of
+        // the study, 20 frames apart, 0.01 px with 97 % within 1 px). A half-pixel shift of
+        // the transfer is caught.
+        let dive = small_dive(5);
+        let truth = read_truth(dive.path(), None).unwrap().unwrap();
+        for kb in [1, 8] {
+            let (mx, my, within, n) = transfer_offsets(dive.path(), &truth, 0, kb, 0.0);
+            eprintln!(
+                "0 -> {kb}: {n} patches, median offset ({mx:.3}, {my:.3}) px, {within:.3} within 1 px"
+            );
+            assert!(n > 300, "{n} patches");
+            assert!(
+                mx.abs() < 0.1 && my.abs() < 0.1,
+                "median offset ({mx}, {my})"
+            );
+            assert!(within > 0.9, "{within} within 1 px");
+            let (sx, sy, _, _) = transfer_offsets(dive.path(), &truth, 0, kb, 0.5);
+            assert!(sx < -0.4 && sy < -0.4, "half a pixel off: ({sx}, {sy})");
+        }
     }
 
     #[test]
