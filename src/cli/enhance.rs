@@ -143,7 +143,9 @@ impl SedimentScore {
 }
 
 /// A simulated dive's `sediment_frames` (camera name to frame indices), when `input` is one.
-fn sediment_truth(input: &Path) -> anyhow::Result<Option<std::collections::HashMap<String, Vec<usize>>>> {
+fn sediment_truth(
+    input: &Path,
+) -> anyhow::Result<Option<std::collections::HashMap<String, Vec<usize>>>> {
     let json = input.join("sim.json");
     if !json.is_file() {
         return Ok(None);
@@ -342,7 +344,11 @@ impl Args {
             None => None,
         };
         let params = EnhanceParams::default();
-        let truth = if method == Method::Iamf { sediment_truth(&self.input)? } else { None };
+        let truth = if method == Method::Iamf {
+            sediment_truth(&self.input)?
+        } else {
+            None
+        };
         let mut sediment = truth.as_ref().map(|_| SedimentScore::default());
         let mut pass_ms = vec![0.0; self.repeat];
         let mut scores = Vec::with_capacity(jobs.len());
@@ -443,7 +449,9 @@ impl Args {
                 report.uiqm
             );
             if let Some(s) = &report.sediment {
-                let pct = |v: Option<f64>| v.map_or_else(|| "-".into(), |v| format!("{:.1} %", 100.0 * v));
+                let pct = |v: Option<f64>| {
+                    v.map_or_else(|| "-".into(), |v| format!("{:.1} %", 100.0 * v))
+                };
                 println!(
                     "sediment classifier against sim.json: {} frames, accuracy {}, precision {}, recall {}",
                     s.frames,

@@ -263,18 +263,31 @@ pub fn fast_guided_filter(
 /// The `count` brightest pixels of the dark channel: every pixel above the value of rank
 /// `count`, then those at that value in row order until there are `count` (exactly `count`
 /// pixels, ties at the boundary broken by position, so the choice does not depend on the
-/// selection algorithm).
+/// selection algorithm). The dark channel of an 8-bit image holds levels over 255, so the
+/// value of rank `count` comes from a 256-bin histogram of the levels.
 fn brightest_pixels(dark: &[f32], count: usize) -> Vec<usize> {
     let count = count.clamp(1, dark.len().max(1));
-    let mut values = dark.to_vec();
-    let (_, &mut threshold, _) = values.select_nth_unstable_by(count - 1, |a, b| b.total_cmp(a));
-    let above = dark.iter().filter(|&&d| d > threshold).count();
-    let mut ties = count - above.min(count);
+    let level = |d: f32| (d * 255.0).round().clamp(0.0, 255.0) as usize;
+    let mut hist = [0usize; 256];
+    for &d in dark {
+        hist[level(d)] += 1;
+    }
+    // The level of rank `count` from the top, and how many lie above it.
+    let (mut threshold, mut above) = (0, 0);
+    for l in (0..256).rev() {
+        if above + hist[l] >= count {
+            threshold = l;
+            break;
+        }
+        above += hist[l];
+    }
+    let mut ties = count - above;
     (0..dark.len())
         .filter(|&k| {
-            if dark[k] > threshold {
+            let l = level(dark[k]);
+            if l > threshold {
                 true
-            } else if dark[k] == threshold && ties > 0 {
+            } else if l == threshold && ties > 0 {
                 ties -= 1;
                 true
             } else {
@@ -502,6 +515,23 @@ mod tests {
             let c = vec![0.3_f32; w * h];
             let q = fast_guided_filter(&g32, &c, w, h, 8, 1e-3, 4);
             assert!(q.iter().all(|v| (v - 0.3).abs() < 1e-5));
+        }
+    }
+
+    /// The histogram's selection equals a sort's: the `count` largest, ties at the boundary
+    /// in row order.
+    #[test]
+    fn brightest_pixels_are_the_sorted_top() {
+        let dark: Vec<f32> = (0..5000)
+            .map(|k| ((k * 2_654_435_761_usize) % 256) as f32 * (1.0 / 255.0))
+            .collect();
+        for count in [1, 5, 19, 20, 21, 500, 4999, 5000] {
+            let mut order: Vec<usize> = (0..dark.len()).collect();
+            // Stable: by value descending, then by position.
+            order.sort_by(|&a, &b| dark[b].total_cmp(&dark[a]).then(a.cmp(&b)));
+            let mut expected = order[..count].to_vec();
+            expected.sort_unstable();
+            assert_eq!(brightest_pixels(&dark, count), expected, "count {count}");
         }
     }
 
