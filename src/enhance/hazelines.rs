@@ -33,12 +33,15 @@
 //!    weight under 0.6 take weight 0.8 and the smallest `t~` of their column (a boundary
 //!    condition for the sky). The minimiser solves `(W + L) t = W t~`, `W = diag(w)`, `L` the
 //!    4-neighbour graph Laplacian with the edge weights above: symmetric positive definite
-//!    when `lambda > 0` and some `w > 0`. It is solved matrix-free by conjugate gradients with the
-//!    Jacobi (diagonal) preconditioner, warm-started at `t~`, until `|r| / |b| <=
-//!    cg_tolerance` (1e-4; `b = W t~`) or `cg_max_iterations` (400): the flat 8-bit regions
-//!    give edge weights up to `lambda / eps = 1e4`, so the system is stiff and a solve that
-//!    stops at the cap is returned as it is, with its outcome in [`HazeLinesOutput::solve`].
-//!    Every reduction sums rows in order: the result does not depend on rayon's threads.
+//!    when `lambda > 0` and some `w > 0`. It is solved matrix-free by conjugate gradients,
+//!    warm-started at `t~`, until `|r| / |b| <= cg_tolerance` (1e-4; `b = W t~`) or
+//!    `cg_max_iterations` (200). The flat 8-bit regions give edge weights up to `lambda / eps
+//!    = 1e4` against data weights of at most 1, a stiff system: the Jacobi preconditioner
+//!    alone left a relative residual of 0.15 after 400 iterations on a 97x65 test image, so
+//!    the preconditioner is one V-cycle of an aggregation multigrid ([`solve_wls`]): 15
+//!    iterations there, 46-84 on 600x450 / 691x561 photographs. A solve that stops at the cap
+//!    is returned as it is, with its outcome in [`HazeLinesOutput::solve`]. Every reduction
+//!    sums rows in order: the result does not depend on rayon's threads.
 //! 5. `J = (I - (1 - leave_haze t) A) / max(t, t_min)` (the code's `leave_haze = 1.06` keeps a
 //!    little haze), clipped to [0, 1], then the code's display stretch: one linear map for all
 //!    channels taking the `stretch` (0.5 %) and `1 - stretch` quantiles of all samples to 0
@@ -71,8 +74,11 @@
 //! `underwater` does nothing more for gray (no channels to compensate).
 //!
 //! Limits: a line whose farthest pixel is still hazy underestimates the haze of the whole line;
-//! bright objects whose colour nears `A` (white sand in blue water) are taken for haze; the
-//! regularisation is the slow part at full resolution.
+//! bright objects whose colour nears `A` (white sand in blue water) are taken for haze; DCP's
+//! veil takes bright bubbles for the water (the authors' shipwreck photograph: `A = (0.73, 0.92,
+//! 1.0)`), after which every object lies below `A` in red, red compensation only darkens it,
+//! and the gray-world choice falls on the mildest type (5C); the regularisation is the slow
+//! part (640x480: seconds, see `benches/enhance.rs`).
 
 use image::{DynamicImage, GrayImage, RgbImage};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
