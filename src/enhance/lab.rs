@@ -9,9 +9,11 @@
 //!
 //! The 8-bit encoding is OpenCV's: `L = L* 255 / 100`, `a = a* + 128`, `b = b* + 128`,
 //! rounded and clamped. OpenCV computes its 8-bit conversion in fixed point with its own
-//! tables (a trilinear interpolation of a 33^3 grid); [`to_lab8`] computes it in `f32` with a
-//! cube-root table (4096 intervals, linearly interpolated: below 1e-4 of the value), and the
-//! two differ by a level or two in about 10 % of the samples (`lab8_is_opencvs_within_two_levels`).
+//! tables (a trilinear interpolation of a 33^3 grid); [`to_lab8`] computes it in `f32`, the
+//! cube root by an exponent trick and two Newton steps in a loop the compiler vectorises
+//! ([`LabTables::lab`], for single pixels, by a cube-root table of 4096 intervals, linearly
+//! interpolated, below 1e-4 of the value; the loop's within 2e-6), and the two differ by a level or two in
+//! about 10 % of the samples (`lab8_is_opencvs_within_two_levels`).
 //!
 //! The way back inverts each step; the sRGB transfer function is applied through a table of
 //! 8192 intervals over the linear range (linearly interpolated) and rounded to a level.
@@ -182,42 +184,97 @@ pub fn lab_exact(rgb: [u8; 3]) -> [f32; 3] {
     [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
 }
 
-/// An image's three 8-bit Lab planes (OpenCV's encoding), rows in parallel.
+/// `f(t)` of CIE Lab without tables or branches that stop vectorisation: the cube root from
+/// the exponent trick (`bits / 3` plus a third of the bias) refined by two Newton steps
+/// (relative error below 1e-5 over [(6/29)^3, 2]), the linear part below `(6/29)^3`.
+#[inline(always)]
+fn lab_f_fast(t: f32) -> f32 {
+    let t = t.max(0.0);
+    let y = f32::from_bits(t.to_bits() / 3 + 709_921_077);
+    let y = (2.0 * y + t / (y * y)) * (1.0 / 3.0);
+    let y = (2.0 * y + t / (y * y)) * (1.0 / 3.0);
+    let linear = t * (1.0 / (3.0 * (6.0 / 29.0) * (6.0 / 29.0))) + 4.0 / 29.0;
+    if t > EPSILON { y } else { linear }
+}
+
+/// An image's three 8-bit Lab planes (OpenCV's encoding), rows in parallel: per row the
+/// linear levels by table, then XYZ, `f` and the encoding in one loop the compiler vectorises.
 pub fn to_lab8(img: &RgbImage, tables: &LabTables) -> [Vec<u8>; 3] {
     let n = img.width() as usize * img.height() as usize;
     let mut planes = [vec![0u8; n], vec![0u8; n], vec![0u8; n]];
     let [l, a, b] = &mut planes;
     let w = (img.width() as usize).max(1);
+    let (kx, kz) = (1.0 / WHITE_X, 1.0 / WHITE_Z);
+    let m = RGB_TO_XYZ;
     l.par_chunks_mut(w)
         .zip(a.par_chunks_mut(w))
         .zip(b.par_chunks_mut(w))
         .zip(img.as_raw().par_chunks(3 * w))
-        .for_each(|(((l, a), b), src)| {
-            for (i, px) in src.chunks_exact(3).enumerate() {
-                let [ls, as_, bs] = tables.lab([px[0], px[1], px[2]]);
-                l[i] = round_to_level(ls * (255.0 / 100.0));
-                a[i] = round_to_level(as_ + 128.0);
-                b[i] = round_to_level(bs + 128.0);
-            }
-        });
+        .for_each_init(
+            || [vec![0.0_f32; w], vec![0.0_f32; w], vec![0.0_f32; w]],
+            |[r, g, bl], (((l, a), b), src)| {
+                let n = src.len() / 3;
+                for (i, px) in src.chunks_exact(3).enumerate() {
+                    r[i] = tables.linear[usize::from(px[0])];
+                    g[i] = tables.linear[usize::from(px[1])];
+                    bl[i] = tables.linear[usize::from(px[2])];
+                }
+                for i in 0..n {
+                    let (r, g, bb) = (r[i], g[i], bl[i]);
+                    let x = (m[0][0] * kx) * r + (m[0][1] * kx) * g + (m[0][2] * kx) * bb;
+                    let y = m[1][0] * r + m[1][1] * g + m[1][2] * bb;
+                    let z = (m[2][0] * kz) * r + (m[2][1] * kz) * g + (m[2][2] * kz) * bb;
+                    let (fx, fy, fz) = (lab_f_fast(x), lab_f_fast(y), lab_f_fast(z));
+                    l[i] = round_to_level((116.0 * fy - 16.0) * (255.0 / 100.0));
+                    a[i] = round_to_level(500.0 * (fx - fy) + 128.0);
+                    b[i] = round_to_level(200.0 * (fy - fz) + 128.0);
+                }
+            },
+        );
     planes
 }
 
-/// The RGB image of three 8-bit Lab planes (OpenCV's encoding), rows in parallel.
+/// The RGB image of three 8-bit Lab planes (OpenCV's encoding), rows in parallel: per row the
+/// linear RGB in one vectorised loop, then the transfer function by table.
 pub fn from_lab8(w: u32, h: u32, planes: &[Vec<u8>; 3], tables: &LabTables) -> RgbImage {
     let (wu, n) = ((w as usize).max(1), w as usize * h as usize);
     let mut out = vec![0u8; 3 * n];
-    out.par_chunks_mut(3 * wu).enumerate().for_each(|(y, row)| {
-        for (i, px) in row.chunks_exact_mut(3).enumerate() {
-            let k = y * wu + i;
-            let lab = [
-                f32::from(planes[0][k]) * (100.0 / 255.0),
-                f32::from(planes[1][k]) - 128.0,
-                f32::from(planes[2][k]) - 128.0,
-            ];
-            px.copy_from_slice(&tables.rgb(lab));
-        }
-    });
+    let m = XYZ_TO_RGB;
+    out.par_chunks_mut(3 * wu).enumerate().for_each_init(
+        || [vec![0.0_f32; wu], vec![0.0_f32; wu], vec![0.0_f32; wu]],
+        |[lr, lg, lb], (y, row)| {
+            let k0 = y * wu;
+            let cols = row.len() / 3;
+            let (pl, pa, pb) = (
+                &planes[0][k0..k0 + cols],
+                &planes[1][k0..k0 + cols],
+                &planes[2][k0..k0 + cols],
+            );
+            for i in 0..cols {
+                let fy = (f32::from(pl[i]) * (100.0 / 255.0) + 16.0) * (1.0 / 116.0);
+                let fx = fy + (f32::from(pa[i]) - 128.0) * (1.0 / 500.0);
+                let fz = fy - (f32::from(pb[i]) - 128.0) * (1.0 / 200.0);
+                let x = lab_f_inv(fx) * WHITE_X;
+                let yy = lab_f_inv(fy);
+                let z = lab_f_inv(fz) * WHITE_Z;
+                let scale = GAMMA_STEPS as f32;
+                lr[i] = (m[0][0] * x + m[0][1] * yy + m[0][2] * z).clamp(0.0, 1.0) * scale;
+                lg[i] = (m[1][0] * x + m[1][1] * yy + m[1][2] * z).clamp(0.0, 1.0) * scale;
+                lb[i] = (m[2][0] * x + m[2][1] * yy + m[2][2] * z).clamp(0.0, 1.0) * scale;
+            }
+            let gamma = &tables.gamma;
+            let encode = |x: f32| {
+                let i = x as usize;
+                let a = x - i as f32;
+                round_to_level(gamma[i] + (gamma[i + 1] - gamma[i]) * a)
+            };
+            for (i, px) in row.chunks_exact_mut(3).enumerate() {
+                px[0] = encode(lr[i]);
+                px[1] = encode(lg[i]);
+                px[2] = encode(lb[i]);
+            }
+        },
+    );
     RgbImage::from_raw(w, h, out).unwrap_or_else(|| RgbImage::new(w, h))
 }
 
@@ -240,6 +297,16 @@ mod tests {
             }
         }
         assert!(worst < 0.01, "table Lab off by {worst}");
+    }
+
+    #[test]
+    fn fast_f_equals_the_cube_root() {
+        let mut worst = 0.0_f32;
+        for k in 0..=20_000 {
+            let t = k as f32 * (1.2 / 20_000.0);
+            worst = worst.max((lab_f_fast(t) - lab_f(t)).abs());
+        }
+        assert!(worst < 2e-6, "off by {worst}");
     }
 
     #[test]
