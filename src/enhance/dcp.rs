@@ -267,7 +267,7 @@ pub fn fast_guided_filter(
 /// value of rank `count` comes from a 256-bin histogram of the levels.
 fn brightest_pixels(dark: &[f32], count: usize) -> Vec<usize> {
     let count = count.clamp(1, dark.len().max(1));
-    let level = |d: f32| (d * 255.0).round().clamp(0.0, 255.0) as usize;
+    let level = |d: f32| usize::from(super::round_to_level(d * 255.0));
     let mut hist = [0usize; 256];
     for &d in dark {
         hist[level(d)] += 1;
@@ -380,10 +380,15 @@ pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> Dynam
         (f32::from(bytes[brightest * nc + c.min(nc - 1)]) / 255.0).max(1e-3)
     });
     let omega = params.omega as f32;
-    let raw_t: Vec<f32> = min_filter(&pixel_min(veil), w, h, r)
-        .iter()
-        .map(|d| 1.0 - omega * d)
-        .collect();
+    // The dark channel of I / A: with one channel it is the dark channel over A (the minimum
+    // commutes with a positive scale), else the minima again over the scaled channels.
+    let normalised_dark = if used.len() == 1 {
+        let inv = 1.0 / veil[used[0]];
+        dark.iter().map(|d| d * inv).collect()
+    } else {
+        min_filter(&pixel_min(veil), w, h, r)
+    };
+    let raw_t: Vec<f32> = normalised_dark.iter().map(|d| 1.0 - omega * d).collect();
     let t = if params.guided_radius > 0 {
         let guide: Vec<f32> = bytes
             .par_chunks_exact(nc)
