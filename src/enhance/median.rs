@@ -134,7 +134,10 @@ fn adaptive_plane(px: &[u8], w: usize, h: usize, max_r: usize) -> Vec<u8> {
 }
 
 /// Apply a plane filter to every channel of a gray or colour image (other layouts as RGB).
-fn per_channel(img: &DynamicImage, f: impl Fn(&[u8], usize, usize) -> Vec<u8>) -> DynamicImage {
+pub(crate) fn per_channel(
+    img: &DynamicImage,
+    f: impl Fn(&[u8], usize, usize) -> Vec<u8>,
+) -> DynamicImage {
     let (w, h) = (img.width() as usize, img.height() as usize);
     if w == 0 || h == 0 {
         return img.clone();

@@ -161,10 +161,13 @@ pub fn enhance(
     params: &EnhanceParams,
 ) -> Result<DynamicImage, EnhanceError> {
     // One kind out for each kind in: 8-bit gray or RGB.
-    let img = if img.color().has_color() {
-        std::borrow::Cow::Owned(DynamicImage::ImageRgb8(img.to_rgb8()))
-    } else if matches!(img, DynamicImage::ImageLuma8(_)) {
+    let img = if matches!(
+        img,
+        DynamicImage::ImageLuma8(_) | DynamicImage::ImageRgb8(_)
+    ) {
         std::borrow::Cow::Borrowed(img)
+    } else if img.color().has_color() {
+        std::borrow::Cow::Owned(DynamicImage::ImageRgb8(img.to_rgb8()))
     } else {
         std::borrow::Cow::Owned(DynamicImage::ImageLuma8(img.to_luma8()))
     };

@@ -65,7 +65,7 @@
 //! result does not depend on the summation order: rows run in parallel (rayon) and equal the
 //! serial, slow reference. A flat neighbourhood (`sigma = 0`) flags any differing pixel.
 
-use image::{DynamicImage, GrayImage, RgbImage};
+use image::DynamicImage;
 use rayon::prelude::*;
 
 /// What [`classify`] does with gray images.
@@ -489,31 +489,6 @@ fn iamf_plane(px: &[u8], w: usize, h: usize, max_r: usize, k_sigma: f64) -> Vec<
     out
 }
 
-/// Apply a plane filter to every channel of a gray or colour image (other layouts as RGB).
-fn per_channel(img: &DynamicImage, f: impl Fn(&[u8], usize, usize) -> Vec<u8>) -> DynamicImage {
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    if w == 0 || h == 0 {
-        return img.clone();
-    }
-    if !img.color().has_color() {
-        let g = img.to_luma8();
-        let out = f(g.as_raw(), w, h);
-        return GrayImage::from_raw(w as u32, h as u32, out)
-            .map_or_else(|| img.clone(), Into::into);
-    }
-    let rgb = img.to_rgb8();
-    let planes: Vec<Vec<u8>> = (0..3)
-        .map(|c| {
-            let plane: Vec<u8> = rgb.as_raw().iter().skip(c).step_by(3).copied().collect();
-            f(&plane, w, h)
-        })
-        .collect();
-    let out: Vec<u8> = (0..w * h)
-        .flat_map(|i| [planes[0][i], planes[1][i], planes[2][i]])
-        .collect();
-    RgbImage::from_raw(w as u32, h as u32, out).map_or_else(|| img.clone(), Into::into)
-}
-
 /// The improved adaptive median filter on every frame, per channel (module docs); 8-bit gray
 /// or RGB out (other layouts are read as RGB).
 ///
@@ -527,7 +502,7 @@ fn per_channel(img: &DynamicImage, f: impl Fn(&[u8], usize, usize) -> Vec<u8>) -
 /// ```
 pub fn improved_adaptive_median(img: &DynamicImage, p: &IamfParams) -> DynamicImage {
     let max_r = max_radius(p);
-    per_channel(img, |px, w, h| iamf_plane(px, w, h, max_r, p.k_sigma))
+    super::median::per_channel(img, |px, w, h| iamf_plane(px, w, h, max_r, p.k_sigma))
 }
 
 /// The `iamf` enhancement: [`classify`] with `p.sediment`, then the improved adaptive median
@@ -544,6 +519,7 @@ pub fn iamf(img: &DynamicImage, p: &IamfParams) -> DynamicImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use image::{GrayImage, RgbImage};
     use rand::{RngExt, SeedableRng};
 
     /// The IAMF by its definition, per pixel: lists of values, the statistics recomputed from
