@@ -189,11 +189,10 @@ pub fn clahe(img: &DynamicImage, params: &ClaheParams) -> DynamicImage {
     }
     let rgb = img.to_rgb8();
     let (w, h) = rgb.dimensions();
-    let tables = super::lab::LabTables::new();
-    let [l, a, b] = super::lab::to_lab8(&rgb, &tables);
+    let [l, a, b] = super::lab::to_lab8(&rgb);
     let l = GrayImage::from_raw(w, h, l).map(|l| clahe_gray(&l, params).into_raw());
     match l {
-        Some(l) => DynamicImage::ImageRgb8(super::lab::from_lab8(w, h, &[l, a, b], &tables)),
+        Some(l) => DynamicImage::ImageRgb8(super::lab::from_lab8(w, h, &[l, a, b])),
         None => DynamicImage::ImageRgb8(rgb),
     }
 }

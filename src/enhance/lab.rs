@@ -15,8 +15,10 @@
 //! interpolated, below 1e-4 of the value; the loop's within 2e-6), and the two differ by a level or two in
 //! about 10 % of the samples (`lab8_is_opencvs_within_two_levels`).
 //!
-//! The way back inverts each step; the sRGB transfer function is applied through a table of
-//! 8192 intervals over the linear range (linearly interpolated) and rounded to a level.
+//! The way back inverts each step. [`from_lab8`] applies the sRGB transfer function as
+//! `c^(1/2.4) = c^(1/4) c^(1/6)` (two square roots and the fast cube root, vectorised, within
+//! 1e-3 of a level); [`LabTables::rgb`] through a table of 8192 intervals over the linear
+//! range (linearly interpolated); both round to a level.
 
 use image::RgbImage;
 use rayon::prelude::*;
@@ -184,28 +186,48 @@ pub fn lab_exact(rgb: [u8; 3]) -> [f32; 3] {
     [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
 }
 
-/// `f(t)` of CIE Lab without tables or branches that stop vectorisation: the cube root from
-/// the exponent trick (`bits / 3` plus a third of the bias) refined by two Newton steps
-/// (relative error below 1e-5 over [(6/29)^3, 2]), the linear part below `(6/29)^3`.
+/// The cube root of `t` in `(0, 2]` without tables or branches that stop vectorisation: the
+/// exponent trick (`bits / 3` plus a third of the bias) refined by two Newton steps (relative
+/// error below 1e-5 over `[1e-3, 2]`; at 0 it stays finite).
+#[inline(always)]
+fn cbrt_fast(t: f32) -> f32 {
+    let y = f32::from_bits(t.to_bits() / 3 + 709_921_077);
+    let y = (2.0 * y + t / (y * y)) * (1.0 / 3.0);
+    (2.0 * y + t / (y * y)) * (1.0 / 3.0)
+}
+
+/// `f(t)` of CIE Lab in a loop the compiler vectorises: [`cbrt_fast`] above `(6/29)^3`, the
+/// linear part below.
 #[inline(always)]
 fn lab_f_fast(t: f32) -> f32 {
     let t = t.max(0.0);
-    let y = f32::from_bits(t.to_bits() / 3 + 709_921_077);
-    let y = (2.0 * y + t / (y * y)) * (1.0 / 3.0);
-    let y = (2.0 * y + t / (y * y)) * (1.0 / 3.0);
+    let y = cbrt_fast(t);
     let linear = t * (1.0 / (3.0 * (6.0 / 29.0) * (6.0 / 29.0))) + 4.0 / 29.0;
     if t > EPSILON { y } else { linear }
 }
 
+/// The sRGB transfer function of a linear value, in levels (`[0, 255]`, not rounded), in a
+/// loop the compiler vectorises: `c^(1/2.4) = c^(1/4) c^(1/6)` from two square roots and
+/// [`cbrt_fast`] of the first (within 1e-3 of a level of the formula).
+#[inline(always)]
+fn encode_fast(c: f32) -> f32 {
+    let c = c.clamp(0.0, 1.0);
+    let s = c.sqrt();
+    let curve = (1.055 * 255.0) * (s.sqrt() * cbrt_fast(s)) - 0.055 * 255.0;
+    let linear = (12.92 * 255.0) * c;
+    if c <= 0.003_130_8 { linear } else { curve }
+}
+
 /// An image's three 8-bit Lab planes (OpenCV's encoding), rows in parallel: per row the
-/// linear levels by table, then XYZ, `f` and the encoding in one loop the compiler vectorises.
-pub fn to_lab8(img: &RgbImage, tables: &LabTables) -> [Vec<u8>; 3] {
+/// linear levels by table, then XYZ, `f` and the encoding in one loop the compiler vectorises
+/// (for AVX2 where the CPU has it: the same arithmetic, no fused multiply-adds, so the same
+/// result on every machine).
+pub fn to_lab8(img: &RgbImage) -> [Vec<u8>; 3] {
+    let linear = linear_table();
     let n = img.width() as usize * img.height() as usize;
     let mut planes = [vec![0u8; n], vec![0u8; n], vec![0u8; n]];
     let [l, a, b] = &mut planes;
     let w = (img.width() as usize).max(1);
-    let (kx, kz) = (1.0 / WHITE_X, 1.0 / WHITE_Z);
-    let m = RGB_TO_XYZ;
     l.par_chunks_mut(w)
         .zip(a.par_chunks_mut(w))
         .zip(b.par_chunks_mut(w))
@@ -213,69 +235,117 @@ pub fn to_lab8(img: &RgbImage, tables: &LabTables) -> [Vec<u8>; 3] {
         .for_each_init(
             || [vec![0.0_f32; w], vec![0.0_f32; w], vec![0.0_f32; w]],
             |[r, g, bl], (((l, a), b), src)| {
-                let n = src.len() / 3;
                 for (i, px) in src.chunks_exact(3).enumerate() {
-                    r[i] = tables.linear[usize::from(px[0])];
-                    g[i] = tables.linear[usize::from(px[1])];
-                    bl[i] = tables.linear[usize::from(px[2])];
+                    r[i] = linear[usize::from(px[0])];
+                    g[i] = linear[usize::from(px[1])];
+                    bl[i] = linear[usize::from(px[2])];
                 }
-                for i in 0..n {
-                    let (r, g, bb) = (r[i], g[i], bl[i]);
-                    let x = (m[0][0] * kx) * r + (m[0][1] * kx) * g + (m[0][2] * kx) * bb;
-                    let y = m[1][0] * r + m[1][1] * g + m[1][2] * bb;
-                    let z = (m[2][0] * kz) * r + (m[2][1] * kz) * g + (m[2][2] * kz) * bb;
-                    let (fx, fy, fz) = (lab_f_fast(x), lab_f_fast(y), lab_f_fast(z));
-                    l[i] = round_to_level((116.0 * fy - 16.0) * (255.0 / 100.0));
-                    a[i] = round_to_level(500.0 * (fx - fy) + 128.0);
-                    b[i] = round_to_level(200.0 * (fy - fz) + 128.0);
+                let n = src.len() / 3;
+                let linear = [&r[..n], &g[..n], &bl[..n]];
+                #[cfg(target_arch = "x86_64")]
+                {
+                    if std::arch::is_x86_feature_detected!("avx2") {
+                        // SAFETY: `lab_row_avx2` needs only AVX2, detected just above.
+                        unsafe { lab_row_avx2(linear, [l, a, b]) };
+                        return;
+                    }
                 }
+                lab_row(linear, [l, a, b]);
             },
         );
     planes
 }
 
+/// One row of linear R, G, B to 8-bit L, a, b.
+#[inline(always)]
+fn lab_row(linear: [&[f32]; 3], lab: [&mut [u8]; 3]) {
+    let (kx, kz) = (1.0 / WHITE_X, 1.0 / WHITE_Z);
+    let m = RGB_TO_XYZ;
+    let [l, a, b] = lab;
+    let n = l.len().min(linear[0].len());
+    let (r, g, bl) = (&linear[0][..n], &linear[1][..n], &linear[2][..n]);
+    let (a, b) = (&mut a[..n], &mut b[..n]);
+    for i in 0..n {
+        let (r, g, bb) = (r[i], g[i], bl[i]);
+        let x = (m[0][0] * kx) * r + (m[0][1] * kx) * g + (m[0][2] * kx) * bb;
+        let y = m[1][0] * r + m[1][1] * g + m[1][2] * bb;
+        let z = (m[2][0] * kz) * r + (m[2][1] * kz) * g + (m[2][2] * kz) * bb;
+        let (fx, fy, fz) = (lab_f_fast(x), lab_f_fast(y), lab_f_fast(z));
+        l[i] = round_to_level((116.0 * fy - 16.0) * (255.0 / 100.0));
+        a[i] = round_to_level(500.0 * (fx - fy) + 128.0);
+        b[i] = round_to_level(200.0 * (fy - fz) + 128.0);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn lab_row_avx2(linear: [&[f32]; 3], lab: [&mut [u8]; 3]) {
+    lab_row(linear, lab);
+}
+
 /// The RGB image of three 8-bit Lab planes (OpenCV's encoding), rows in parallel: per row the
-/// linear RGB in one vectorised loop, then the transfer function by table.
-pub fn from_lab8(w: u32, h: u32, planes: &[Vec<u8>; 3], tables: &LabTables) -> RgbImage {
+/// levels in one vectorised loop ([`encode_fast`]; AVX2 as in [`to_lab8`]), then interleaved.
+pub fn from_lab8(w: u32, h: u32, planes: &[Vec<u8>; 3]) -> RgbImage {
     let (wu, n) = ((w as usize).max(1), w as usize * h as usize);
     let mut out = vec![0u8; 3 * n];
-    let m = XYZ_TO_RGB;
     out.par_chunks_mut(3 * wu).enumerate().for_each_init(
-        || [vec![0.0_f32; wu], vec![0.0_f32; wu], vec![0.0_f32; wu]],
-        |[lr, lg, lb], (y, row)| {
+        || [vec![0u8; wu], vec![0u8; wu], vec![0u8; wu]],
+        |[r, g, b], (y, row)| {
             let k0 = y * wu;
             let cols = row.len() / 3;
-            let (pl, pa, pb) = (
+            let lab = [
                 &planes[0][k0..k0 + cols],
                 &planes[1][k0..k0 + cols],
                 &planes[2][k0..k0 + cols],
-            );
-            for i in 0..cols {
-                let fy = (f32::from(pl[i]) * (100.0 / 255.0) + 16.0) * (1.0 / 116.0);
-                let fx = fy + (f32::from(pa[i]) - 128.0) * (1.0 / 500.0);
-                let fz = fy - (f32::from(pb[i]) - 128.0) * (1.0 / 200.0);
-                let x = lab_f_inv(fx) * WHITE_X;
-                let yy = lab_f_inv(fy);
-                let z = lab_f_inv(fz) * WHITE_Z;
-                let scale = GAMMA_STEPS as f32;
-                lr[i] = (m[0][0] * x + m[0][1] * yy + m[0][2] * z).clamp(0.0, 1.0) * scale;
-                lg[i] = (m[1][0] * x + m[1][1] * yy + m[1][2] * z).clamp(0.0, 1.0) * scale;
-                lb[i] = (m[2][0] * x + m[2][1] * yy + m[2][2] * z).clamp(0.0, 1.0) * scale;
-            }
-            let gamma = &tables.gamma;
-            let encode = |x: f32| {
-                let i = x as usize;
-                let a = x - i as f32;
-                round_to_level(gamma[i] + (gamma[i + 1] - gamma[i]) * a)
-            };
+            ];
+            rgb_row_dispatch(lab, [&mut r[..cols], &mut g[..cols], &mut b[..cols]]);
             for (i, px) in row.chunks_exact_mut(3).enumerate() {
-                px[0] = encode(lr[i]);
-                px[1] = encode(lg[i]);
-                px[2] = encode(lb[i]);
+                px[0] = r[i];
+                px[1] = g[i];
+                px[2] = b[i];
             }
         },
     );
     RgbImage::from_raw(w, h, out).unwrap_or_else(|| RgbImage::new(w, h))
+}
+
+fn rgb_row_dispatch(lab: [&[u8]; 3], rgb: [&mut [u8]; 3]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `rgb_row_avx2` needs only AVX2, detected just above.
+            unsafe { rgb_row_avx2(lab, rgb) };
+            return;
+        }
+    }
+    rgb_row(lab, rgb);
+}
+
+/// One row of 8-bit L, a, b to 8-bit R, G, B.
+#[inline(always)]
+fn rgb_row(lab: [&[u8]; 3], rgb: [&mut [u8]; 3]) {
+    let m = XYZ_TO_RGB;
+    let [r, g, b] = rgb;
+    let n = r.len().min(lab[0].len());
+    let (pl, pa, pb) = (&lab[0][..n], &lab[1][..n], &lab[2][..n]);
+    let (g, b) = (&mut g[..n], &mut b[..n]);
+    for i in 0..n {
+        let fy = (f32::from(pl[i]) * (100.0 / 255.0) + 16.0) * (1.0 / 116.0);
+        let fx = fy + (f32::from(pa[i]) - 128.0) * (1.0 / 500.0);
+        let fz = fy - (f32::from(pb[i]) - 128.0) * (1.0 / 200.0);
+        let x = lab_f_inv(fx) * WHITE_X;
+        let yy = lab_f_inv(fy);
+        let z = lab_f_inv(fz) * WHITE_Z;
+        r[i] = round_to_level(encode_fast(m[0][0] * x + m[0][1] * yy + m[0][2] * z));
+        g[i] = round_to_level(encode_fast(m[1][0] * x + m[1][1] * yy + m[1][2] * z));
+        b[i] = round_to_level(encode_fast(m[2][0] * x + m[2][1] * yy + m[2][2] * z));
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn rgb_row_avx2(lab: [&[u8]; 3], rgb: [&mut [u8]; 3]) {
+    rgb_row(lab, rgb);
 }
 
 #[cfg(test)]
@@ -307,6 +377,94 @@ mod tests {
             worst = worst.max((lab_f_fast(t) - lab_f(t)).abs());
         }
         assert!(worst < 2e-6, "off by {worst}");
+    }
+
+    #[test]
+    fn fast_encoding_equals_the_transfer_function() {
+        let exact = |c: f32| {
+            255.0
+                * if c <= 0.003_130_8 {
+                    12.92 * c
+                } else {
+                    1.055 * c.powf(1.0 / 2.4) - 0.055
+                }
+        };
+        let mut worst = 0.0_f32;
+        for k in 0..=100_000 {
+            let c = k as f32 * 1e-5;
+            worst = worst.max((encode_fast(c) - exact(c)).abs());
+        }
+        assert!(worst < 1e-3, "off by {worst} levels");
+        assert_eq!(encode_fast(-0.5), 0.0);
+        assert!((encode_fast(1.5) - 255.0).abs() < 1e-3);
+    }
+
+    /// The image path back against the single-pixel one, on every 8-bit Lab triple in steps
+    /// of 3: the same level but where one of the two sits on a rounding tie.
+    #[test]
+    fn image_path_back_equals_the_pixel_path() {
+        let t = LabTables::new();
+        let (w, h) = (86 * 86, 86);
+        let mut planes = [vec![0u8; w * h], vec![0u8; w * h], vec![0u8; w * h]];
+        for k in 0..w * h {
+            let (l, a, b) = (k / (86 * 86), (k / 86) % 86, k % 86);
+            planes[0][k] = (3 * l) as u8;
+            planes[1][k] = (3 * a) as u8;
+            planes[2][k] = (3 * b) as u8;
+        }
+        let img = from_lab8(w as u32, h as u32, &planes);
+        let (mut worst, mut differ) = (0, 0);
+        for (k, p) in img.pixels().enumerate() {
+            let lab = [
+                f32::from(planes[0][k]) * (100.0 / 255.0),
+                f32::from(planes[1][k]) - 128.0,
+                f32::from(planes[2][k]) - 128.0,
+            ];
+            for (x, y) in p.0.iter().zip(t.rgb(lab)) {
+                worst = worst.max(x.abs_diff(y));
+                differ += usize::from(*x != y);
+            }
+        }
+        assert!(worst <= 1, "off by {worst}");
+        assert!(differ * 1000 < 3 * w * h, "{differ} samples differ");
+    }
+
+    /// The AVX2 builds of the row loops give the baseline's bytes (no fused multiply-adds).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_rows_equal_the_baseline_rows() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: only the baseline rows run here");
+            return;
+        }
+        let n = 4099;
+        let lin = linear_table();
+        let channel = |k: usize| -> Vec<f32> {
+            (0..n)
+                .map(|i| lin[(i * (7 + 2 * k) + k * 31) % 256])
+                .collect()
+        };
+        let (r, g, b) = (channel(0), channel(1), channel(2));
+        let mut base = [vec![0u8; n], vec![0u8; n], vec![0u8; n]];
+        let mut wide = base.clone();
+        {
+            let [l, a, bb] = &mut base;
+            lab_row([&r, &g, &b], [l, a, bb]);
+            let [l, a, bb] = &mut wide;
+            // SAFETY: AVX2 detected above.
+            unsafe { lab_row_avx2([&r, &g, &b], [l, a, bb]) };
+        }
+        assert_eq!(base, wide);
+        let mut back = [vec![0u8; n], vec![0u8; n], vec![0u8; n]];
+        let mut back_wide = back.clone();
+        {
+            let [x, y, z] = &mut back;
+            rgb_row([&base[0], &base[1], &base[2]], [x, y, z]);
+            let [x, y, z] = &mut back_wide;
+            // SAFETY: AVX2 detected above.
+            unsafe { rgb_row_avx2([&base[0], &base[1], &base[2]], [x, y, z]) };
+        }
+        assert_eq!(back, back_wide);
     }
 
     #[test]
@@ -359,8 +517,7 @@ mod tests {
         let expected = image::open(path)
             .expect("committed OpenCV output")
             .to_rgb8();
-        let t = LabTables::new();
-        let ours = to_lab8(&img, &t);
+        let ours = to_lab8(&img);
         let mut worst = 0;
         let mut differ = 0;
         for (k, p) in expected.pixels().enumerate() {
