@@ -243,6 +243,15 @@ impl Args {
                     std::sync::mpsc::sync_channel::<(Vec<MapPoint>, nalgebra::Vector3<f64>)>(2);
                 let (image_tx, image_rx) = std::sync::mpsc::sync_channel(2);
                 let method = self.enhance;
+                // The enhancement runs on its own one-thread pool: the methods' parallel rows
+                // would otherwise queue behind the front end's work in the global pool, and the
+                // loader would wait for them instead of overlapping them (same result either
+                // way: every method equals its serial run).
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .thread_name(|_| "enhance".into())
+                    .build()
+                    .map_err(|e| anyhow::anyhow!("the enhancement's thread: {e}"))?;
                 let loader = scope.spawn(move || {
                     let params = EnhanceParams::default();
                     let mut enhance_ms = 0.0;
@@ -256,12 +265,15 @@ impl Args {
                                         .iter()
                                         .map(|&i| match method {
                                             Method::None => Ok(frame.images[i].to_luma8()),
-                                            m => crate::enhance::enhance(
-                                                &frame.images[i],
-                                                m,
-                                                &params,
-                                            )
-                                            .map(|e| e.to_luma8()),
+                                            m => pool
+                                                .install(|| {
+                                                    crate::enhance::enhance(
+                                                        &frame.images[i],
+                                                        m,
+                                                        &params,
+                                                    )
+                                                })
+                                                .map(|e| e.to_luma8()),
                                         })
                                         .collect::<Result<Vec<image::GrayImage>, _>>()?;
                                     if method != Method::None {

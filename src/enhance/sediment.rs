@@ -368,57 +368,66 @@ fn ring_offsets(r: isize) -> impl Iterator<Item = (isize, isize)> {
         .chain((-r + 1..r).flat_map(move |d| [(-r, d), (r, d)]))
 }
 
-/// The IAMF of one pixel (module docs); `ring`, `flagged` and `window` are scratch.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn iamf_pixel(
-    px: &[u8],
-    w: usize,
-    h: usize,
-    x: usize,
-    y: usize,
+/// Samples in the largest ring (radius [`MAX_RADIUS`]).
+const RING_MAX: usize = 8 * MAX_RADIUS;
+
+/// The IAMF decision of one pixel of value `z` (module docs): `ring(r, buf)` writes the ring
+/// at radius `r` into `buf` (in [`ring_offsets`]' order) and returns its length. `Ok(z)` when
+/// the pixel keeps its value, else `Err(r)`: replace it by the median of the window of
+/// radius `r`.
+#[inline(always)]
+fn iamf_decide(
+    z: i64,
     max_r: usize,
     k2: f64,
-    ring: &mut Vec<i64>,
-    flagged: &mut Vec<bool>,
-    window: &mut Vec<u8>,
-) -> u8 {
-    let at = |dx: isize, dy: isize| -> i64 {
-        let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
-        let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
-        i64::from(px[yy * w + xx])
-    };
-    let z = i64::from(px[y * w + x]);
+    mut ring: impl FnMut(usize, &mut [i64; RING_MAX]) -> usize,
+) -> Result<u8, usize> {
+    let mut buf = [0i64; RING_MAX];
     // Sums over the clean neighbourhood (the window less the centre and the flagged pixels).
     let (mut n, mut s1, mut s2) = (0i64, 0i64, 0i64);
     let mut r_final = max_r;
     for r in 1..=max_r {
-        ring.clear();
-        ring.extend(ring_offsets(r as isize).map(|(dx, dy)| at(dx, dy)));
-        flagged.clear();
-        flagged.resize(ring.len(), false);
-        for &b in ring.iter() {
+        let len = ring(r, &mut buf);
+        let ring = &buf[..len];
+        for &b in ring {
             n += 1;
             s1 += b;
             s2 += b * b;
         }
         // Generalised ESD with the Pauta test: take out up to half the border, most deviant
         // first; the outliers are the first `last + 1` taken out, `last` the latest step
-        // whose pixel was a Pauta outlier of what remained.
+        // whose pixel was a Pauta outlier of what remained. The most deviant of what remains
+        // is its smallest or its largest value, so the ring is sorted once (by value, then
+        // position in the ring) and taken from both ends; only the values enter the sums, and
+        // the ring's order decides only between a smallest and a largest value equally far
+        // from the mean: the one met first in the ring (module docs' "first of equals").
+        let mut keys = [0i64; RING_MAX];
+        for (i, (k, &b)) in keys.iter_mut().zip(ring).enumerate() {
+            *k = b * RING_MAX as i64 + i as i64;
+        }
+        let keys = &mut keys[..len];
+        keys.sort_unstable();
+        let value = |k: i64| k / RING_MAX as i64;
+        let index = |k: i64| k % RING_MAX as i64;
         let (mut tn, mut t1, mut t2) = (n, s1, s2);
-        let mut order = [0usize; 8 * MAX_RADIUS];
+        let mut taken_values = [0i64; RING_MAX];
+        let (mut lo, mut hi) = (0usize, len - 1);
         let (mut taken, mut last) = (0, None);
-        while taken < ring.len() / 2 {
-            // The most deviant pixel not yet taken out (the first of equals).
-            let mut best: Option<(usize, i64)> = None;
-            for (i, &b) in ring.iter().enumerate() {
-                let d = (tn * b - t1).abs();
-                if !flagged[i] && best.is_none_or(|(_, bd)| d > bd) {
-                    best = Some((i, d));
-                }
-            }
-            let Some((i, _)) = best else { break };
-            let b = ring[i];
+        while taken < len / 2 {
+            let (vl, vh) = (value(keys[lo]), value(keys[hi]));
+            let (dl, dh) = ((tn * vl - t1).abs(), (tn * vh - t1).abs());
+            let take_low = if dl != dh || vl == vh {
+                dl >= dh
+            } else {
+                // The largest value's pixels are taken first in ring order too: of its group
+                // (sorted by position), as many as were taken from the top come first.
+                let top = |i: usize| value(keys[i]) == vh;
+                let group_start = (0..=hi).rev().take_while(|&i| top(i)).last().unwrap_or(hi);
+                let group_end = (hi..len).take_while(|&i| top(i)).last().unwrap_or(hi);
+                let first_high = index(keys[group_start + (group_end - hi)]);
+                index(keys[lo]) < first_high
+            };
+            let b = if take_low { vl } else { vh };
             let (m, a, q) = (tn - 1, t1 - b, t2 - b * b);
             if m == 0 {
                 break;
@@ -426,64 +435,87 @@ fn iamf_pixel(
             if pauta_outlier(b, m, a, q, k2) {
                 last = Some(taken);
             }
-            flagged[i] = true;
-            order[taken] = i;
+            if take_low {
+                lo += 1;
+            } else {
+                hi -= 1;
+            }
+            taken_values[taken] = b;
             taken += 1;
             (tn, t1, t2) = (m, a, q);
         }
-        // Keep the flags of the outliers only, and their sums out of the clean ones.
-        for (j, &i) in order[..taken].iter().enumerate() {
-            if last.is_some_and(|l| j <= l) {
-                let b = ring[i];
-                n -= 1;
-                s1 -= b;
-                s2 -= b * b;
-            } else {
-                flagged[i] = false;
-            }
-        }
-        let any = last.is_some();
-        if !any {
+        // The outliers' sums out of the clean ones.
+        let Some(last) = last else {
             r_final = r;
             break;
+        };
+        for &b in &taken_values[..=last] {
+            n -= 1;
+            s1 -= b;
+            s2 -= b * b;
         }
     }
     if n > 0 && !pauta_outlier(z, n, s1, s2, k2) {
-        return z as u8;
+        Ok(z as u8)
+    } else {
+        Err(r_final)
     }
-    window.clear();
-    let ri = r_final as isize;
-    for dy in -ri..=ri {
-        for dx in -ri..=ri {
-            window.push(at(dx, dy) as u8);
-        }
-    }
-    let mid = window.len() / 2;
-    *window.select_nth_unstable(mid).1
 }
 
 fn iamf_plane(px: &[u8], w: usize, h: usize, max_r: usize, k_sigma: f64) -> Vec<u8> {
     let k2 = k_sigma * k_sigma;
+    // Each ring's offsets from the centre in a row-major image of width `w`.
+    let offsets: Vec<Vec<isize>> = (0..=max_r)
+        .map(|r| {
+            ring_offsets(r as isize)
+                .map(|(dx, dy)| dy * w as isize + dx)
+                .collect()
+        })
+        .collect();
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w.max(1))
         .enumerate()
-        .for_each(|(y, row)| {
-            let mut ring = Vec::with_capacity(8 * max_r);
-            let mut flagged = Vec::with_capacity(8 * max_r);
-            let mut window = Vec::with_capacity((2 * max_r + 1) * (2 * max_r + 1));
+        .for_each_init(Vec::new, |window, (y, row)| {
+            let clamped = |x: usize, dx: isize, dy: isize| -> u8 {
+                let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                px[yy * w + xx]
+            };
+            let interior_y = y >= max_r && y + max_r < h;
             for (x, o) in row.iter_mut().enumerate() {
-                *o = iamf_pixel(
-                    px,
-                    w,
-                    h,
-                    x,
-                    y,
-                    max_r,
-                    k2,
-                    &mut ring,
-                    &mut flagged,
-                    &mut window,
-                );
+                let centre = y * w + x;
+                let z = i64::from(px[centre]);
+                let decided = if interior_y && x >= max_r && x + max_r < w {
+                    iamf_decide(z, max_r, k2, |r, buf| {
+                        for (b, &d) in buf.iter_mut().zip(&offsets[r]) {
+                            *b = i64::from(px[centre.wrapping_add_signed(d)]);
+                        }
+                        offsets[r].len()
+                    })
+                } else {
+                    iamf_decide(z, max_r, k2, |r, buf| {
+                        let mut len = 0;
+                        for (b, (dx, dy)) in buf.iter_mut().zip(ring_offsets(r as isize)) {
+                            *b = i64::from(clamped(x, dx, dy));
+                            len += 1;
+                        }
+                        len
+                    })
+                };
+                *o = match decided {
+                    Ok(v) => v,
+                    Err(r) => {
+                        let ri = r as isize;
+                        window.clear();
+                        for dy in -ri..=ri {
+                            for dx in -ri..=ri {
+                                window.push(clamped(x, dx, dy));
+                            }
+                        }
+                        let mid = window.len() / 2;
+                        *window.select_nth_unstable(mid).1
+                    }
+                };
             }
         });
     out
@@ -636,7 +668,15 @@ mod tests {
             let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed + 50);
             let random =
                 GrayImage::from_fn(w, h, |_, _| image::Luma([rng.random_range(0..=255u8)]));
-            for img in [noisy, random] {
+            // Few levels: many pixels equally far from a mean, so the ring's order decides
+            // which is taken out first.
+            let levels = GrayImage::from_fn(w, h, |_, _| {
+                image::Luma([[10, 20, 30, 200][rng.random_range(0..4usize)]])
+            });
+            let symmetric = GrayImage::from_fn(w, h, |_, _| {
+                image::Luma([[40, 50, 50, 50, 60][rng.random_range(0..5usize)]])
+            });
+            for img in [noisy, random, levels, symmetric] {
                 for max_window in [3, 5, 7] {
                     let p = IamfParams {
                         max_window,
