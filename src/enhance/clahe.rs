@@ -166,20 +166,62 @@ pub fn clahe_gray(img: &GrayImage, params: &ClaheParams) -> GrayImage {
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let (t1, t2, ya) = side(y, inv_h, ty);
-        let ya1 = 1.0 - ya;
         let row_len = tx * 256;
         let upper = &table[t1 * row_len..(t1 + 1) * row_len];
         let lower = &table[t2 * row_len..(t2 + 1) * row_len];
-        for ((o, &v), &(c1, c2, xa, xa1)) in
-            row.iter_mut().zip(&src[y * w..(y + 1) * w]).zip(&columns)
-        {
-            let v = usize::from(v);
-            let top = upper[c1 + v] * xa1 + upper[c2 + v] * xa;
-            let bottom = lower[c1 + v] * xa1 + lower[c2 + v] * xa;
-            *o = round_to_level(top * ya1 + bottom * ya);
-        }
+        blend_row_dispatch([upper, lower], ya, &src[y * w..(y + 1) * w], &columns, row);
     });
     GrayImage::from_raw(w as u32, h as u32, out).unwrap_or_else(|| img.clone())
+}
+
+/// One row of the bilinear blend: each pixel's level through the upper and lower row of tile
+/// tables (`tables[0]`, `tables[1]`, weight `ya` on the lower), between its two tile columns
+/// (`columns`: both tables' offsets and weights), in OpenCV's order of operations.
+#[inline(always)]
+fn blend_row(
+    tables: [&[f32]; 2],
+    ya: f32,
+    src: &[u8],
+    columns: &[(usize, usize, f32, f32)],
+    row: &mut [u8],
+) {
+    let [upper, lower] = tables;
+    let ya1 = 1.0 - ya;
+    for ((o, &v), &(c1, c2, xa, xa1)) in row.iter_mut().zip(src).zip(columns) {
+        let v = usize::from(v);
+        let top = upper[c1 + v] * xa1 + upper[c2 + v] * xa;
+        let bottom = lower[c1 + v] * xa1 + lower[c2 + v] * xa;
+        *o = round_to_level(top * ya1 + bottom * ya);
+    }
+}
+
+/// [`blend_row`], built for AVX2 (gathers; no FMA, so the same bytes) where the CPU has it.
+fn blend_row_dispatch(
+    tables: [&[f32]; 2],
+    ya: f32,
+    src: &[u8],
+    columns: &[(usize, usize, f32, f32)],
+    row: &mut [u8],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        fn blend_row_avx2(
+            tables: [&[f32]; 2],
+            ya: f32,
+            src: &[u8],
+            columns: &[(usize, usize, f32, f32)],
+            row: &mut [u8],
+        ) {
+            blend_row(tables, ya, src, columns, row);
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `blend_row_avx2` needs only AVX2, detected just above.
+            unsafe { blend_row_avx2(tables, ya, src, columns, row) };
+            return;
+        }
+    }
+    blend_row(tables, ya, src, columns, row);
 }
 
 /// CLAHE of a gray image, or of L of Lab for a colour one (alpha dropped).
