@@ -405,13 +405,12 @@ mod tests {
     fn image_path_back_equals_the_pixel_path() {
         let t = LabTables::new();
         let (w, h) = (86 * 86, 86);
-        let mut planes = [vec![0u8; w * h], vec![0u8; w * h], vec![0u8; w * h]];
-        for k in 0..w * h {
-            let (l, a, b) = (k / (86 * 86), (k / 86) % 86, k % 86);
-            planes[0][k] = (3 * l) as u8;
-            planes[1][k] = (3 * a) as u8;
-            planes[2][k] = (3 * b) as u8;
-        }
+        let plane = |f: fn(usize) -> usize| (0..w * h).map(|k| (3 * f(k)) as u8).collect();
+        let planes: [Vec<u8>; 3] = [
+            plane(|k| k / (86 * 86)),
+            plane(|k| (k / 86) % 86),
+            plane(|k| k % 86),
+        ];
         let img = from_lab8(w as u32, h as u32, &planes);
         let (mut worst, mut differ) = (0, 0);
         for (k, p) in img.pixels().enumerate() {

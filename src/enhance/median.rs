@@ -158,10 +158,10 @@ fn median3_row(rows: [&[u8]; 3], c: usize, out: &mut [u8], cols: &mut [Vec<u8>; 
 
 #[inline(always)]
 fn sort2_block(v: &mut [[u8; BLOCK]; 14], i: usize, j: usize) {
-    for k in 0..BLOCK {
-        let (a, b) = (v[i][k], v[j][k]);
-        v[i][k] = a.min(b);
-        v[j][k] = a.max(b);
+    debug_assert!(i < j);
+    let (head, tail) = v.split_at_mut(j);
+    for (a, b) in head[i].iter_mut().zip(tail[0].iter_mut()) {
+        sort2(a, b);
     }
 }
 
