@@ -205,22 +205,24 @@ fn blend_row_dispatch(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        #[target_feature(enable = "avx2")]
-        fn blend_row_avx2(
-            tables: [&[f32]; 2],
-            ya: f32,
-            src: &[u8],
-            columns: &[(usize, usize, f32, f32)],
-            row: &mut [u8],
-        ) {
-            blend_row(tables, ya, src, columns, row);
-        }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: `blend_row_avx2` needs only AVX2, detected just above.
             unsafe { blend_row_avx2(tables, ya, src, columns, row) };
             return;
         }
     }
+    blend_row(tables, ya, src, columns, row);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn blend_row_avx2(
+    tables: [&[f32]; 2],
+    ya: f32,
+    src: &[u8],
+    columns: &[(usize, usize, f32, f32)],
+    row: &mut [u8],
+) {
     blend_row(tables, ya, src, columns, row);
 }
 
@@ -344,6 +346,32 @@ pub(crate) mod tests {
         }
         assert_eq!(reflect_101(67, 67), 65);
         assert_eq!(reflect_101(70, 67), 62);
+    }
+
+    /// The AVX2 build of the blend gives the baseline's bytes.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_blend_equals_the_baseline_blend() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: only the baseline blend runs here");
+            return;
+        }
+        let tables: Vec<f32> = (0..2 * 3 * 256).map(|k| ((k * 37) % 256) as f32).collect();
+        let (upper, lower) = tables.split_at(3 * 256);
+        let src: Vec<u8> = (0..301).map(|k| ((k * 53) % 256) as u8).collect();
+        let columns: Vec<(usize, usize, f32, f32)> = (0..301)
+            .map(|x| {
+                let a = (x % 17) as f32 / 17.0;
+                ((x / 120) * 256, ((x / 120 + 1).min(2)) * 256, a, 1.0 - a)
+            })
+            .collect();
+        for ya in [0.0, 0.3, 0.5, 0.99] {
+            let (mut a, mut b) = (vec![0u8; 301], vec![0u8; 301]);
+            blend_row([upper, lower], ya, &src, &columns, &mut a);
+            // SAFETY: AVX2 detected above.
+            unsafe { blend_row_avx2([upper, lower], ya, &src, &columns, &mut b) };
+            assert_eq!(a, b, "ya {ya}");
+        }
     }
 
     #[test]

@@ -47,7 +47,6 @@ pub enum MedianError {
 
 /// The window of radius `r` around `(x, y)` of channel `ch` of an image with `c` interleaved
 /// channels, borders replicated, into `buf`.
-#[allow(clippy::too_many_arguments)]
 fn window(
     px: &[u8],
     (w, h, c): (usize, usize, usize),
@@ -115,10 +114,10 @@ fn med3(a: u8, b: u8, c: u8) -> u8 {
 }
 
 /// One output row of the 3x3 median from the rows above, at and below it (`out.len()` samples
-/// each, not padded): each column's three values sorted once (shared by the three windows that hold it), then per
-/// pixel the median of nine is the median of the largest of the three lows, the median of
-/// the three middles and the smallest of the three highs (Paeth's method), all in loops over
-/// the row that the compiler vectorises.
+/// each, not padded): each column's three values sorted once (shared by the three windows
+/// that hold it), then per pixel the median of nine is the median of the largest of the three
+/// lows, the median of the three middles and the smallest of the three highs (Paeth's
+/// method), all in loops over the row that the compiler vectorises.
 #[inline(always)]
 fn median3_row(rows: [&[u8]; 3], c: usize, out: &mut [u8], cols: &mut [Vec<u8>; 3]) {
     let n = out.len();
@@ -231,24 +230,26 @@ fn extremes5_block(rows: [&[u8]; 5], c: usize, start: usize) -> ([u8; BLOCK], [u
 
 /// The 5x5 median, minimum and maximum of a block, built for AVX2 where the CPU has it.
 fn stage5_block(rows: [&[u8]; 5], c: usize, start: usize) -> [[u8; BLOCK]; 3] {
-    #[inline(always)]
-    fn both(rows: [&[u8]; 5], c: usize, start: usize) -> [[u8; BLOCK]; 3] {
-        let (lo, hi) = extremes5_block(rows, c, start);
-        [median5_block(rows, c, start), lo, hi]
-    }
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn both_avx2(rows: [&[u8]; 5], c: usize, start: usize) -> [[u8; BLOCK]; 3] {
-        both(rows, c, start)
-    }
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: `both_avx2` needs only AVX2, detected just above.
-            return unsafe { both_avx2(rows, c, start) };
+            // SAFETY: `stage5_block_avx2` needs only AVX2, detected just above.
+            return unsafe { stage5_block_avx2(rows, c, start) };
         }
     }
-    both(rows, c, start)
+    stage5_block_baseline(rows, c, start)
+}
+
+#[inline(always)]
+fn stage5_block_baseline(rows: [&[u8]; 5], c: usize, start: usize) -> [[u8; BLOCK]; 3] {
+    let (lo, hi) = extremes5_block(rows, c, start);
+    [median5_block(rows, c, start), lo, hi]
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn stage5_block_avx2(rows: [&[u8]; 5], c: usize, start: usize) -> [[u8; BLOCK]; 3] {
+    stage5_block_baseline(rows, c, start)
 }
 
 fn median3_row_dispatch(rows: [&[u8]; 3], c: usize, out: &mut [u8], cols: &mut [Vec<u8>; 3]) {
@@ -633,6 +634,16 @@ mod tests {
         // SAFETY: AVX2 detected above.
         unsafe { median5_row_avx2([rows[0], rows[1], rows[2], rows[3], rows[4]], 1, &mut b) };
         assert_eq!(a, b);
+        let five = [rows[0], rows[1], rows[2], rows[3], rows[4]];
+        for start in [0, 33, 101 - 1] {
+            // SAFETY: AVX2 detected above.
+            let wide = unsafe { stage5_block_avx2(five, 1, start) };
+            assert_eq!(
+                stage5_block_baseline(five, 1, start),
+                wide,
+                "block at {start}"
+            );
+        }
         let mut cols = [Vec::new(), Vec::new(), Vec::new()];
         let raw: Vec<&[u8]> = img.as_raw().chunks(101).collect();
         median3_row([raw[0], raw[1], raw[2]], 1, &mut a, &mut cols);
