@@ -314,18 +314,21 @@ fn fast_score(px: &[u8], i: usize, steps: &[isize; 16], min_t: i16) -> Option<i1
     if !has_arc(bright_mask) && !has_arc(dark_mask) {
         return None;
     }
-    let mut best_bright = i16::MIN;
-    let mut best_dark = i16::MIN;
-    for start in 0..16 {
-        let (mut lo, mut hi) = (i16::MAX, i16::MIN);
-        for k in 0..9 {
-            let dk = d[(start + k) & 15];
-            lo = lo.min(dk);
-            hi = hi.max(dk);
-        }
-        best_bright = best_bright.max(lo);
-        best_dark = best_dark.max(-hi);
-    }
+    // Each arc's minimum and maximum by doubling: over 2, 4 and 8 contiguous pixels, then the
+    // ninth (64 comparisons each instead of 144, over 16 lanes).
+    let span = |a: [i16; 16], b: [i16; 16], f: fn(i16, i16) -> i16| -> [i16; 16] {
+        std::array::from_fn(|k| f(a[k], b[k]))
+    };
+    let shift =
+        |a: [i16; 16], by: usize| -> [i16; 16] { std::array::from_fn(|k| a[(k + by) & 15]) };
+    let lo2 = span(d, shift(d, 1), i16::min);
+    let lo4 = span(lo2, shift(lo2, 2), i16::min);
+    let lo9 = span(span(lo4, shift(lo4, 4), i16::min), shift(d, 8), i16::min);
+    let hi2 = span(d, shift(d, 1), i16::max);
+    let hi4 = span(hi2, shift(hi2, 2), i16::max);
+    let hi9 = span(span(hi4, shift(hi4, 4), i16::max), shift(d, 8), i16::max);
+    let best_bright = lo9.iter().copied().fold(i16::MIN, i16::max);
+    let best_dark = hi9.iter().map(|&v| -v).fold(i16::MIN, i16::max);
     Some(best_bright.max(best_dark))
 }
 
@@ -348,8 +351,10 @@ pub fn fast_corners(img: &GrayImage, threshold: u8) -> Vec<(u32, u32)> {
     let steps = circle_steps(w);
     let t = i16::from(threshold);
     let mut out = Vec::new();
+    let mut candidate = vec![false; w.saturating_sub(6)];
     for y in 3..h.saturating_sub(3) {
-        for x in 3..w.saturating_sub(3) {
+        compass_candidates(px, y * w + 3, &steps, threshold, &mut candidate);
+        for (x, _) in (3..w - 3).zip(&candidate).filter(|(_, c)| **c) {
             if fast_score(px, y * w + x, &steps, t).is_some_and(|s| s > t) {
                 out.push((x as u32, y as u32));
             }
@@ -627,6 +632,26 @@ struct Corner {
     response: f32,
 }
 
+/// Which of the `out.len()` pixels from index `start` on may be FAST corners at `t`: an arc
+/// of 9 of the 16 circle pixels holds two neighbouring compass pixels (9 contiguous positions
+/// hold two consecutive multiples of 4), so both of some neighbouring pair must be brighter
+/// than `p + t`, or both darker than `p - t`. A necessary condition, over whole rows in
+/// loops the compiler vectorises (bytes, saturating: `p + t` above 255 admits nothing).
+fn compass_candidates(px: &[u8], start: usize, steps: &[isize; 16], t: u8, out: &mut [bool]) {
+    let n = out.len();
+    let at = |k: usize| &px[start.wrapping_add_signed(steps[k])..][..n];
+    let (c0, c4, c8, c12) = (at(0), at(4), at(8), at(12));
+    let centre = &px[start..start + n];
+    for j in 0..n {
+        let p = centre[j];
+        let (hi, lo) = (p.saturating_add(t), p.saturating_sub(t));
+        let b = [c0[j] > hi, c4[j] > hi, c8[j] > hi, c12[j] > hi];
+        let d = [c0[j] < lo, c4[j] < lo, c8[j] < lo, c12[j] < lo];
+        let pair = |m: [bool; 4]| (m[0] & m[1]) | (m[1] & m[2]) | (m[2] & m[3]) | (m[3] & m[0]);
+        out[j] = pair(b) | pair(d);
+    }
+}
+
 /// FAST with the per-cell threshold choice and non-maximum suppression, then Harris.
 fn detect(plane: &Plane, params: &OrbParams) -> Vec<Corner> {
     let (w, h) = (plane.w, plane.h);
@@ -644,8 +669,16 @@ fn detect(plane: &Plane, params: &OrbParams) -> Vec<Corner> {
         h - BORDER_PX + 1,
     );
     let mut score = vec![0i16; w * h];
+    let mut candidate = vec![false; x1 - x0];
     for y in y0..y1 {
-        for x in x0..x1 {
+        compass_candidates(
+            &plane.px,
+            y * w + x0,
+            &steps,
+            params.min_fast_threshold,
+            &mut candidate,
+        );
+        for (x, _) in (x0..x1).zip(&candidate).filter(|(_, c)| **c) {
             let i = y * w + x;
             if let Some(s) = fast_score(&plane.px, i, &steps, min_t)
                 && s > min_t
@@ -667,16 +700,16 @@ fn detect(plane: &Plane, params: &OrbParams) -> Vec<Corner> {
         }
     }
     let mut corners = Vec::new();
+    let column_cell: Vec<usize> = (BORDER_PX..w - BORDER_PX)
+        .map(|x| (x - BORDER_PX) / cell)
+        .collect();
     for y in BORDER_PX..h - BORDER_PX {
-        for x in BORDER_PX..w - BORDER_PX {
+        let cell_row = &strong[(y - BORDER_PX) / cell * cw..][..cw];
+        for (x, &c) in (BORDER_PX..w - BORDER_PX).zip(&column_cell) {
             let i = y * w + x;
             let s = score[i];
-            let threshold = if strong[(y - BORDER_PX) / cell * cw + (x - BORDER_PX) / cell] {
-                t
-            } else {
-                min_t
-            };
-            if s <= threshold {
+            // Every threshold is at least `min_t`: most pixels stop here.
+            if s <= min_t || (s <= t && cell_row[c]) {
                 continue;
             }
             let neighbours = [
@@ -936,6 +969,42 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The score by its definition: over the 16 arcs of 9, the arc's smallest difference to
+    /// the centre, brighter or darker, the largest.
+    #[test]
+    fn fast_score_equals_its_definition() {
+        let mut scored = 0;
+        for seed in 0..3 {
+            let img = image::imageops::blur(&random_image(40, 32, seed), 0.8);
+            let (w, px) = (img.width() as usize, img.as_raw());
+            let steps = circle_steps(w);
+            for y in 3..img.height() as usize - 3 {
+                for x in 3..w - 3 {
+                    let i = y * w + x;
+                    let Some(s) = fast_score(px, i, &steps, 1) else {
+                        continue;
+                    };
+                    let d: Vec<i16> = steps
+                        .iter()
+                        .map(|&st| i16::from(px[(i as isize + st) as usize]) - i16::from(px[i]))
+                        .collect();
+                    let slow = (0..16)
+                        .map(|a| {
+                            let arc: Vec<i16> = (0..9).map(|k| d[(a + k) % 16]).collect();
+                            let lo = *arc.iter().min().unwrap();
+                            let hi = *arc.iter().max().unwrap();
+                            lo.max(-hi)
+                        })
+                        .max()
+                        .unwrap();
+                    assert_eq!(s, slow, "({x}, {y})");
+                    scored += 1;
+                }
+            }
+        }
+        assert!(scored > 100, "{scored} pixels scored: a weak test");
     }
 
     #[test]
