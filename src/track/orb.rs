@@ -566,14 +566,23 @@ pub fn brief_pattern() -> Vec<[i8; 4]> {
 }
 
 /// The steered-BRIEF descriptor of the point `(x, y)` of the smoothed level.
+/// `x.round() as isize` (halves away from zero) for `|x| < 2^23`, inline: `f32::round` is a
+/// library call on baseline x86-64. The fraction `x - trunc(x)` is exact in `f32`.
+#[inline(always)]
+fn round_half_away(x: f32) -> isize {
+    let t = x as i32;
+    let f = x - t as f32;
+    (t + i32::from(f >= 0.5) - i32::from(f <= -0.5)) as isize
+}
+
 fn descriptor(blurred: &Plane, x: usize, y: usize, angle: f32, pattern: &[[i8; 4]]) -> Descriptor {
     let (s, c) = angle.sin_cos();
     let w = blurred.w as isize;
     let centre = (y * blurred.w + x) as isize;
     let at = |u: i8, v: i8| {
         let (u, v) = (f32::from(u), f32::from(v));
-        let dx = (u * c - v * s).round() as isize;
-        let dy = (u * s + v * c).round() as isize;
+        let dx = round_half_away(u * c - v * s);
+        let dy = round_half_away(u * s + v * c);
         blurred.px[(centre + dy * w + dx) as usize]
     };
     let mut d = [0u64; 4];
@@ -633,22 +642,25 @@ struct Corner {
 }
 
 /// Which of the `out.len()` pixels from index `start` on may be FAST corners at `t`: an arc
-/// of 9 of the 16 circle pixels holds two neighbouring compass pixels (9 contiguous positions
-/// hold two consecutive multiples of 4), so both of some neighbouring pair must be brighter
-/// than `p + t`, or both darker than `p - t`. A necessary condition, over whole rows in
-/// loops the compiler vectorises (bytes, saturating: `p + t` above 255 admits nothing).
+/// of 9 of the 16 circle pixels holds 4 or 5 consecutive ones of the 8 at even positions, so
+/// 4 consecutive even pixels must all be brighter than `p + t`, or all darker than `p - t`.
+/// A necessary condition, over whole rows in loops the compiler vectorises (bytes,
+/// saturating: `p + t` above 255 admits nothing).
 fn compass_candidates(px: &[u8], start: usize, steps: &[isize; 16], t: u8, out: &mut [bool]) {
     let n = out.len();
-    let at = |k: usize| &px[start.wrapping_add_signed(steps[k])..][..n];
-    let (c0, c4, c8, c12) = (at(0), at(4), at(8), at(12));
+    let even: [&[u8]; 8] =
+        std::array::from_fn(|k| &px[start.wrapping_add_signed(steps[2 * k])..][..n]);
     let centre = &px[start..start + n];
     for j in 0..n {
         let p = centre[j];
         let (hi, lo) = (p.saturating_add(t), p.saturating_sub(t));
-        let b = [c0[j] > hi, c4[j] > hi, c8[j] > hi, c12[j] > hi];
-        let d = [c0[j] < lo, c4[j] < lo, c8[j] < lo, c12[j] < lo];
-        let pair = |m: [bool; 4]| (m[0] & m[1]) | (m[1] & m[2]) | (m[2] & m[3]) | (m[3] & m[0]);
-        out[j] = pair(b) | pair(d);
+        let b: [bool; 8] = std::array::from_fn(|k| even[k][j] > hi);
+        let d: [bool; 8] = std::array::from_fn(|k| even[k][j] < lo);
+        let run = |m: [bool; 8]| {
+            let pairs: [bool; 8] = std::array::from_fn(|k| m[k] & m[(k + 1) % 8]);
+            (0..8).fold(false, |any, k| any | (pairs[k] & pairs[(k + 2) % 8]))
+        };
+        out[j] = run(b) | run(d);
     }
 }
 
@@ -1005,6 +1017,21 @@ mod tests {
             }
         }
         assert!(scored > 100, "{scored} pixels scored: a weak test");
+    }
+
+    #[test]
+    fn inline_rounding_equals_f32_round() {
+        for k in -40_000..=40_000 {
+            let x = k as f32 * 0.0125;
+            assert_eq!(round_half_away(x), x.round() as isize, "{x}");
+            let y = x + 1e-4;
+            assert_eq!(round_half_away(y), y.round() as isize, "{y}");
+        }
+        for x in [
+            0.5_f32, -0.5, 1.5, -1.5, 2.4999998, -2.4999998, 0.49999997, 19.5, -19.5,
+        ] {
+            assert_eq!(round_half_away(x), x.round() as isize, "{x}");
+        }
     }
 
     #[test]
