@@ -368,20 +368,26 @@ fn ring_offsets(r: isize) -> impl Iterator<Item = (isize, isize)> {
         .chain((-r + 1..r).flat_map(move |d| [(-r, d), (r, d)]))
 }
 
+/// What IAMF does with one pixel.
+enum Decision {
+    /// It keeps its value.
+    Keep(u8),
+    /// It takes the median of the window of this radius.
+    Median(usize),
+}
+
 /// Samples in the largest ring (radius [`MAX_RADIUS`]).
 const RING_MAX: usize = 8 * MAX_RADIUS;
 
 /// The IAMF decision of one pixel of value `z` (module docs): `ring(r, buf)` writes the ring
-/// at radius `r` into `buf` (in [`ring_offsets`]' order) and returns its length. `Ok(z)` when
-/// the pixel keeps its value, else `Err(r)`: replace it by the median of the window of
-/// radius `r`.
+/// at radius `r` into `buf` (in [`ring_offsets`]' order) and returns its length.
 #[inline(always)]
 fn iamf_decide(
     z: i64,
     max_r: usize,
     k2: f64,
     mut ring: impl FnMut(usize, &mut [i64; RING_MAX]) -> usize,
-) -> Result<u8, usize> {
+) -> Decision {
     let mut buf = [0i64; RING_MAX];
     // Sums over the clean neighbourhood (the window less the centre and the flagged pixels).
     let (mut n, mut s1, mut s2) = (0i64, 0i64, 0i64);
@@ -456,9 +462,9 @@ fn iamf_decide(
         }
     }
     if n > 0 && !pauta_outlier(z, n, s1, s2, k2) {
-        Ok(z as u8)
+        Decision::Keep(z as u8)
     } else {
-        Err(r_final)
+        Decision::Median(r_final)
     }
 }
 
@@ -503,8 +509,8 @@ fn iamf_plane(px: &[u8], w: usize, h: usize, max_r: usize, k_sigma: f64) -> Vec<
                     })
                 };
                 *o = match decided {
-                    Ok(v) => v,
-                    Err(r) => {
+                    Decision::Keep(v) => v,
+                    Decision::Median(r) => {
                         let ri = r as isize;
                         window.clear();
                         for dy in -ri..=ri {
