@@ -74,10 +74,9 @@ struct Job {
     output: PathBuf,
 }
 
+/// The metrics of one image, or their means over the images.
 #[derive(Debug, Serialize)]
-struct ImageScore {
-    name: String,
-    ms: f64,
+struct Scores {
     #[serde(skip_serializing_if = "Option::is_none")]
     psnr: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -87,19 +86,36 @@ struct ImageScore {
     uiqm: f64,
 }
 
+impl Scores {
+    /// The means of `scores` (PSNR and SSIM where a reference scored them).
+    fn mean(scores: &[ImageScore], scored: bool) -> Self {
+        let of = |f: fn(&Scores) -> f64| mean(scores.iter().map(|s| f(&s.scores)));
+        Self {
+            psnr: scored.then(|| mean(scores.iter().filter_map(|s| s.scores.psnr))),
+            ssim: scored.then(|| mean(scores.iter().filter_map(|s| s.scores.ssim))),
+            mean_gradient: of(|s| s.mean_gradient),
+            uciqe: of(|s| s.uciqe),
+            uiqm: of(|s| s.uiqm),
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct ImageScore {
+    name: String,
+    ms: f64,
+    #[serde(flatten)]
+    scores: Scores,
+}
+
 #[derive(Debug, Serialize)]
 struct Report {
     method: Method,
     images: usize,
     ms_per_image: f64,
     repeat: usize,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    psnr: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    ssim: Option<f64>,
-    mean_gradient: f64,
-    uciqe: f64,
-    uiqm: f64,
+    #[serde(flatten)]
+    scores: Scores,
     /// With `iamf` on a simulated dive whose `sim.json` lists `sediment_frames`: the
     /// classifier's verdicts against them.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -409,11 +425,13 @@ impl Args {
                     .map(|n| n.to_string_lossy().into_owned())
                     .unwrap_or_default(),
                 ms: median(times),
-                psnr: p,
-                ssim: s,
-                mean_gradient: mean_gradient(&out),
-                uciqe: uciqe(&out),
-                uiqm: uiqm(&out).uiqm,
+                scores: Scores {
+                    psnr: p,
+                    ssim: s,
+                    mean_gradient: mean_gradient(&out),
+                    uciqe: uciqe(&out),
+                    uiqm: uiqm(&out).uiqm,
+                },
             });
         }
         let n = scores.len();
@@ -423,18 +441,14 @@ impl Args {
             images: n,
             ms_per_image: median(pass_ms.iter().map(|t| t / n.max(1) as f64).collect()),
             repeat: self.repeat,
-            psnr: scored.then(|| mean(scores.iter().filter_map(|s| s.psnr))),
-            ssim: scored.then(|| mean(scores.iter().filter_map(|s| s.ssim))),
-            mean_gradient: mean(scores.iter().map(|s| s.mean_gradient)),
-            uciqe: mean(scores.iter().map(|s| s.uciqe)),
-            uiqm: mean(scores.iter().map(|s| s.uiqm)),
+            scores: Scores::mean(&scores, scored),
             sediment: sediment.map(SedimentScore::finish),
             per_image: scores,
         };
         if self.json {
             println!("{}", serde_json::to_string(&report)?);
         } else {
-            let refs = match (report.psnr, report.ssim) {
+            let refs = match (report.scores.psnr, report.scores.ssim) {
                 (Some(p), Some(s)) => format!(", PSNR {p:.2} dB, SSIM {s:.4}"),
                 _ => String::new(),
             };
@@ -444,9 +458,9 @@ impl Args {
                 report.images,
                 out.display(),
                 report.ms_per_image,
-                report.mean_gradient,
-                report.uciqe,
-                report.uiqm
+                report.scores.mean_gradient,
+                report.scores.uciqe,
+                report.scores.uiqm
             );
             if let Some(s) = &report.sediment {
                 let pct = |v: Option<f64>| {

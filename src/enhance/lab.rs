@@ -17,8 +17,7 @@
 //!
 //! The way back inverts each step. [`from_lab8`] applies the sRGB transfer function as
 //! `c^(1/2.4) = c^(1/4) c^(1/6)` (two square roots and the fast cube root, vectorised, within
-//! 1e-3 of a level); [`LabTables::rgb`] through a table of 8192 intervals over the linear
-//! range (linearly interpolated); both round to a level.
+//! 1e-3 of a level), and so does [`LabTables::rgb`] for single pixels; both round to a level.
 
 use image::RgbImage;
 use rayon::prelude::*;
@@ -42,10 +41,9 @@ const WHITE_Z: f32 = 1.088_754;
 /// `(6/29)^3`, below which `f` is linear.
 const EPSILON: f32 = 0.008_856_452;
 /// Intervals of the cube-root table over [0, 1.2] (X/Xn and Z/Zn reach about 1.09 for
-/// saturated colours) and of the transfer-function table over [0, 1].
+/// saturated colours).
 const CBRT_STEPS: usize = 4096;
 const CBRT_MAX: f32 = 1.2;
-const GAMMA_STEPS: usize = 8192;
 
 /// The sRGB transfer function undone, per 8-bit level.
 fn linear_table() -> [f32; 256] {
@@ -78,12 +76,11 @@ fn lab_f_inv(f: f32) -> f32 {
     }
 }
 
-/// Tables for converting many pixels: the linear level of each 8-bit value, `f` sampled over
-/// `[0, CBRT_MAX]` and the sRGB transfer function sampled over `[0, 1]`.
+/// Tables for converting single pixels: the linear level of each 8-bit value and `f` sampled
+/// over `[0, CBRT_MAX]`.
 pub struct LabTables {
     linear: [f32; 256],
     f: Vec<f32>,
-    gamma: Vec<f32>,
 }
 
 impl Default for LabTables {
@@ -97,21 +94,9 @@ impl LabTables {
         let f = (0..=CBRT_STEPS + 1)
             .map(|i| lab_f(i as f32 * CBRT_MAX / CBRT_STEPS as f32))
             .collect();
-        let gamma = (0..=GAMMA_STEPS + 1)
-            .map(|i| {
-                let c = i as f32 / GAMMA_STEPS as f32;
-                let s = if c <= 0.003_130_8 {
-                    12.92 * c
-                } else {
-                    1.055 * c.powf(1.0 / 2.4) - 0.055
-                };
-                s * 255.0
-            })
-            .collect();
         Self {
             linear: linear_table(),
             f,
-            gamma,
         }
     }
 
@@ -125,15 +110,6 @@ impl LabTables {
         let i = x as usize;
         let a = x - i as f32;
         self.f[i] + (self.f[i + 1] - self.f[i]) * a
-    }
-
-    /// A linear channel value to an 8-bit sRGB level.
-    #[inline]
-    fn encode(&self, c: f32) -> u8 {
-        let x = c.clamp(0.0, 1.0) * GAMMA_STEPS as f32;
-        let i = x as usize;
-        let a = x - i as f32;
-        round_to_level(self.gamma[i] + (self.gamma[i + 1] - self.gamma[i]) * a)
     }
 
     /// CIE L*a*b* (floats) of an 8-bit sRGB pixel, through the tables.
@@ -165,7 +141,7 @@ impl LabTables {
         let r = m[0][0] * x + m[0][1] * y + m[0][2] * z;
         let g = m[1][0] * x + m[1][1] * y + m[1][2] * z;
         let b = m[2][0] * x + m[2][1] * y + m[2][2] * z;
-        [self.encode(r), self.encode(g), self.encode(b)]
+        [r, g, b].map(|c| round_to_level(encode_fast(c)))
     }
 }
 
@@ -399,11 +375,43 @@ mod tests {
         assert!((encode_fast(1.5) - 255.0).abs() < 1e-3);
     }
 
-    /// The image path back against the single-pixel one, on every 8-bit Lab triple in steps
-    /// of 3: the same level but where one of the two sits on a rounding tie.
+    /// 8-bit sRGB of CIE L*a*b* by the formulas alone (the slow reference of the way back).
+    fn rgb_exact(lab: [f32; 3]) -> [u8; 3] {
+        let fy = (f64::from(lab[0]) + 16.0) / 116.0;
+        let (fx, fz) = (
+            fy + f64::from(lab[1]) / 500.0,
+            fy - f64::from(lab[2]) / 200.0,
+        );
+        let inv = |f: f64| {
+            if f > 6.0 / 29.0 {
+                f * f * f
+            } else {
+                3.0 * (6.0_f64 / 29.0).powi(2) * (f - 4.0 / 29.0)
+            }
+        };
+        let xyz = [
+            inv(fx) * f64::from(WHITE_X),
+            inv(fy),
+            inv(fz) * f64::from(WHITE_Z),
+        ];
+        XYZ_TO_RGB.map(|row| {
+            let c = (0..3)
+                .map(|k| f64::from(row[k]) * xyz[k])
+                .sum::<f64>()
+                .clamp(0.0, 1.0);
+            let s = if c <= 0.003_130_8 {
+                12.92 * c
+            } else {
+                1.055 * c.powf(1.0 / 2.4) - 0.055
+            };
+            (s * 255.0).round_ties_even() as u8
+        })
+    }
+
+    /// The image path back against the formulas, on every 8-bit Lab triple in steps of 3:
+    /// the same level but where the two sit either side of a rounding tie.
     #[test]
-    fn image_path_back_equals_the_pixel_path() {
-        let t = LabTables::new();
+    fn image_path_back_equals_the_formulas() {
         let (w, h) = (86 * 86, 86);
         let plane = |f: fn(usize) -> usize| (0..w * h).map(|k| (3 * f(k)) as u8).collect();
         let planes: [Vec<u8>; 3] = [
@@ -419,7 +427,7 @@ mod tests {
                 f32::from(planes[1][k]) - 128.0,
                 f32::from(planes[2][k]) - 128.0,
             ];
-            for (x, y) in p.0.iter().zip(t.rgb(lab)) {
+            for (x, y) in p.0.iter().zip(rgb_exact(lab)) {
                 worst = worst.max(x.abs_diff(y));
                 differ += usize::from(*x != y);
             }

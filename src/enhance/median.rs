@@ -328,18 +328,28 @@ fn median_interleaved(px: &[u8], w: usize, h: usize, c: usize, r: usize) -> Vec<
 }
 
 /// The 3x3 minimum and maximum of every sample of a row of `lo.len()` samples from the rows
-/// above, at and below it (padded by 2 pixels).
-fn extremes3_row(rows: [&[u8]; 3], c: usize, lo: &mut [u8], hi: &mut [u8]) {
+/// above, at and below it (padded by 2 pixels); `scratch` holds the column extremes.
+fn extremes3_row(
+    rows: [&[u8]; 3],
+    c: usize,
+    lo: &mut [u8],
+    hi: &mut [u8],
+    scratch: &mut [Vec<u8>; 3],
+) {
     let n = lo.len();
     let len = n + 2 * c;
-    let (o, mut cmin, mut cmax) = (c, vec![u8::MAX; len], vec![u8::MIN; len]);
+    let [cmin, cmax, _] = scratch;
+    cmin.clear();
+    cmin.resize(len, u8::MAX);
+    cmax.clear();
+    cmax.resize(len, u8::MIN);
     for row in rows {
-        for ((a, b), &v) in cmin.iter_mut().zip(cmax.iter_mut()).zip(&row[o..o + len]) {
+        for ((a, b), &v) in cmin.iter_mut().zip(cmax.iter_mut()).zip(&row[c..c + len]) {
             *a = (*a).min(v);
             *b = (*b).max(v);
         }
     }
-    let ([l0, l1, l2], [h0, h1, h2]) = (shifted(&cmin, n, c), shifted(&cmax, n, c));
+    let ([l0, l1, l2], [h0, h1, h2]) = (shifted(cmin, n, c), shifted(cmax, n, c));
     for j in 0..n {
         lo[j] = l0[j].min(l1[j]).min(l2[j]);
         hi[j] = h0[j].max(h1[j]).max(h2[j]);
@@ -379,7 +389,7 @@ fn adaptive_interleaved(px: &[u8], w: usize, h: usize, c: usize, max_r: usize) -
                     let y = t * ROWS_PER_TASK + k;
                     let src = &px[y * n..(y + 1) * n];
                     median3_row_dispatch([raw_at(y, 0), raw_at(y, 1), raw_at(y, 2)], c, med, cols);
-                    extremes3_row([row_at(y, 1), row_at(y, 2), row_at(y, 3)], c, lo, hi);
+                    extremes3_row([row_at(y, 1), row_at(y, 2), row_at(y, 3)], c, lo, hi, cols);
                     let mut grow = false;
                     for j in 0..n {
                         let ok = lo[j] < med[j] && med[j] < hi[j];
@@ -534,20 +544,11 @@ mod tests {
 
     /// The adaptive median by its definition (Gonzalez & Woods' stages A and B per pixel).
     fn slow_adaptive(img: &GrayImage, max_r: i64) -> GrayImage {
-        let (w, h) = (i64::from(img.width()), i64::from(img.height()));
         GrayImage::from_fn(img.width(), img.height(), |x, y| {
             let z = img.get_pixel(x, y).0[0];
             let mut value = z;
             for r in 1..=max_r {
-                let mut v = Vec::new();
-                for dy in -r..=r {
-                    for dx in -r..=r {
-                        let xx = (i64::from(x) + dx).clamp(0, w - 1) as u32;
-                        let yy = (i64::from(y) + dy).clamp(0, h - 1) as u32;
-                        v.push(img.get_pixel(xx, yy).0[0]);
-                    }
-                }
-                v.sort_unstable();
+                let v = sorted_window(img, x, y, r);
                 let (lo, med, hi) = (v[0], v[v.len() / 2], v[v.len() - 1]);
                 value = med;
                 if lo < med && med < hi {
@@ -655,19 +656,25 @@ mod tests {
     /// The median by its definition: the window's values with the borders replicated, sorted,
     /// the middle one.
     fn slow_median(img: &GrayImage, r: i64) -> GrayImage {
-        let (w, h) = (i64::from(img.width()), i64::from(img.height()));
         GrayImage::from_fn(img.width(), img.height(), |x, y| {
-            let mut v = Vec::new();
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let xx = (i64::from(x) + dx).clamp(0, w - 1) as u32;
-                    let yy = (i64::from(y) + dy).clamp(0, h - 1) as u32;
-                    v.push(img.get_pixel(xx, yy).0[0]);
-                }
-            }
-            v.sort_unstable();
+            let v = sorted_window(img, x, y, r);
             image::Luma([v[v.len() / 2]])
         })
+    }
+
+    /// The values of the window of radius `r` around `(x, y)`, borders replicated, sorted.
+    fn sorted_window(img: &GrayImage, x: u32, y: u32, r: i64) -> Vec<u8> {
+        let (w, h) = (i64::from(img.width()), i64::from(img.height()));
+        let mut v = Vec::new();
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let xx = (i64::from(x) + dx).clamp(0, w - 1) as u32;
+                let yy = (i64::from(y) + dy).clamp(0, h - 1) as u32;
+                v.push(img.get_pixel(xx, yy).0[0]);
+            }
+        }
+        v.sort_unstable();
+        v
     }
 
     #[test]
