@@ -18,7 +18,7 @@ pub mod geometry;
 pub mod imu;
 pub mod io;
 pub mod map;
-pub mod pipeline;
+pub mod odometry;
 pub mod rig;
 pub mod sim;
 pub mod stereo;

@@ -5,8 +5,8 @@ mod common;
 use common::{reefmap, simulate};
 
 use nalgebra::Vector3;
+use reefmap::eval::ate_se3;
 use reefmap::io::tum::read_tum;
-use reefmap::pipeline::ate_se3;
 use serde_json::Value;
 
 /// A pick `dx` along the truth's x from a marker's centre (truth frame), in the map's frame:

@@ -6,7 +6,7 @@ use common::simulate;
 
 use nalgebra::Isometry3;
 use reefmap::io::euroc::{DEFAULT_SYNC_TOLERANCE_NS, ReadOptions, read_euroc};
-use reefmap::pipeline::{StereoOdometry, VoParams};
+use reefmap::odometry::{StereoOdometry, VoParams};
 
 #[test]
 fn front_end_ahead_equals_push_in_line() {

@@ -7,9 +7,9 @@ use common::{process_json, reefmap, simulate};
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
+use reefmap::eval::ate_se3;
 use reefmap::io::euroc::{ReadOptions, read_euroc};
 use reefmap::io::tum::read_tum;
-use reefmap::pipeline::ate_se3;
 use serde_json::Value;
 
 #[test]

@@ -14,6 +14,7 @@ use serde::Serialize;
 
 use super::{bad_argument, bad_input};
 use crate::enhance::{EnhanceParams, Method};
+use crate::eval::{AteSummary, ate_se3};
 use crate::imu::{BiasParams, InertialAid, InertialData};
 use crate::io::euroc::{EurocRecording, ReadOptions, read_euroc};
 use crate::io::ply::{read_mesh_ply, write_cloud_ply};
@@ -21,7 +22,7 @@ use crate::io::tum::{StampedPose, read_tum, write_tum};
 use crate::map::{
     MapPoint, MeshParams, Octree, OctreeParams, PruneParams, extract_mesh, surface_error,
 };
-use crate::pipeline::{AteSummary, StageMs, StereoOdometry, VoParams, ate_se3};
+use crate::odometry::{StageMs, StereoOdometry, VoParams};
 use crate::rig::Calibration;
 use crate::rig::rigfile::Mode;
 

@@ -30,6 +30,7 @@
 
 pub mod align;
 pub mod associate;
+pub mod ate;
 pub mod formats;
 pub mod matching;
 pub mod metrics;
@@ -38,6 +39,7 @@ use serde::Serialize;
 
 pub use align::{AlignError, Similarity, umeyama};
 pub use associate::{AssociateError, Pair, associate};
+pub use ate::{AteSummary, ate_se3};
 pub use formats::{
     FormatError, PoseMatrix, Trajectory, TrajectoryFormat, TrajectoryPose, parse_trajectory,
     read_trajectory,
