@@ -12,11 +12,14 @@
 //! pixel centres are at integer coordinates (OpenCV's convention).
 
 pub mod cli;
+pub mod compare;
 pub mod enhance;
+pub mod error;
 pub mod eval;
 pub mod geometry;
 pub mod imu;
 pub mod io;
+pub mod job;
 pub mod map;
 pub mod odometry;
 pub mod rig;

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use super::{process, simulate};
+use super::simulate;
 
 /// Simulate the default dive, process it and score it against its ground truth.
 #[derive(Debug, clap::Args)]
@@ -38,6 +38,7 @@ impl Args {
             water: crate::sim::WaterKind::Clear,
             blackout: Vec::new(),
             jolt: Vec::new(),
+            spin_start: 0.0,
             sediment: Vec::new(),
             markers: None,
             imu_bias_scale: 1.0,
@@ -45,41 +46,37 @@ impl Args {
             json: false,
         }
         .run()?;
-        process::Args {
-            input: dive,
-            out: self.out.clone(),
-            calib: None,
-            mode: None,
-            max_disp: None,
-            enhance: crate::enhance::Method::None,
-            no_imu: false,
-            gt: None,
-            // The table below replaces process's own lines.
-            quiet: true,
-            json: self.json,
-        }
-        .run()?;
-        if !self.json {
-            let text = std::fs::read_to_string(self.out.join("summary.json"))?;
-            let s: serde_json::Value = serde_json::from_str(&text)?;
-            let num = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+        // The table below replaces process's own lines.
+        let summary = crate::job::run(
+            &crate::job::JobConfig::new(dive, self.out.clone()),
+            &crate::job::Silent,
+        )?;
+        if self.json {
+            println!("{}", serde_json::to_string(&summary)?);
+        } else {
+            let ate =
+                |f: fn(&crate::eval::AteSummary) -> f64| summary.ate.as_ref().map_or(f64::NAN, f);
             println!(
                 "reefmap demo: AQUASENSOR V1 trinocular dive, {:.0} s, seed {}",
                 self.seconds, self.seed
             );
-            println!("  {:<22} {:>10}", "frames", s["frames"]);
-            println!("  {:<22} {:>10.1}", "fps", num("fps"));
-            println!("  {:<22} {:>10}", "keyframes", s["keyframes"]);
+            println!("  {:<22} {:>10}", "frames", summary.frames);
+            println!("  {:<22} {:>10.1}", "fps", summary.fps);
+            println!("  {:<22} {:>10}", "keyframes", summary.keyframes);
             println!(
                 "  {:<22} {:>10}",
-                "tracking lost frames", s["tracking_lost_frames"]
+                "tracking lost frames", summary.tracking_lost_frames
             );
-            println!("  {:<22} {:>10.3} m", "path length", num("path_length_m"));
-            println!("  {:<22} {:>10.4} m", "ATE RMSE", num("ate_rmse_m"));
+            println!(
+                "  {:<22} {:>10.3} m",
+                "path length",
+                ate(|a| a.path_length_m)
+            );
+            println!("  {:<22} {:>10.4} m", "ATE RMSE", ate(|a| a.ate_rmse_m));
             println!(
                 "  {:<22} {:>10.2} %",
                 "ATE / path",
-                num("ate_percent_of_path")
+                ate(|a| a.ate_percent_of_path)
             );
             println!("outputs in {}", self.out.display());
         }

@@ -2,8 +2,9 @@
 //!
 //! Exit codes (PRODUCT.md): 0 on success, 2 on bad input (one line on stderr naming the file and
 //! the problem), 1 on internal failure. A subcommand marks an error as bad input by wrapping it
-//! with [`bad_input`]; everything else is an internal failure.
+//! with [`bad_input`] (the contract lives in [`crate::error`]); everything else is an internal failure.
 
+pub mod compare;
 pub mod demo;
 pub mod enhance;
 pub mod eval;
@@ -14,8 +15,6 @@ pub mod process;
 pub mod simulate;
 pub mod stereo;
 
-use std::fmt;
-use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -37,6 +36,8 @@ pub enum Command {
     Demo(demo::Args),
     /// The main job: a recording (EuRoC/ASL folder) into a camera trajectory.
     Process(process::Args),
+    /// Monocular runs (one per enhancement method) beside the stereo run on one recording.
+    Compare(compare::Args),
     /// One disparity map of the first image of a pair (PFM or 16-bit PNG).
     Stereo(stereo::Args),
     /// Tell what a recording holds: streams, counts, rates, image sizes and encodings, gaps.
@@ -52,43 +53,8 @@ pub enum Command {
     Measure(measure::Args),
 }
 
-/// An error caused by the user's input: exit code 2, one line naming the file and the problem.
-#[derive(Debug)]
-pub struct BadInput {
-    pub path: Option<PathBuf>,
-    pub message: String,
-}
-
-impl fmt::Display for BadInput {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match &self.path {
-            Some(path) => write!(f, "{}: {}", path.display(), self.message),
-            None => write!(f, "{}", self.message),
-        }
-    }
-}
-
-impl std::error::Error for BadInput {}
-
-/// Wrap `error` as bad input about `path` (exit code 2).
-pub fn bad_input(path: impl AsRef<Path>, error: impl fmt::Display) -> anyhow::Error {
-    anyhow::Error::new(BadInput {
-        path: Some(path.as_ref().to_path_buf()),
-        message: one_line(&error.to_string()),
-    })
-}
-
-/// Bad input that concerns no single file (a flag value, say).
-pub fn bad_argument(error: impl fmt::Display) -> anyhow::Error {
-    anyhow::Error::new(BadInput {
-        path: None,
-        message: one_line(&error.to_string()),
-    })
-}
-
-fn one_line(text: &str) -> String {
-    text.split_whitespace().collect::<Vec<_>>().join(" ")
-}
+use crate::error::one_line;
+pub use crate::error::{BadInput, bad_argument, bad_input};
 
 /// Parse the arguments and run the command.
 ///
@@ -100,6 +66,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect(args) => args.run(),
         Command::Stereo(args) => args.run(),
         Command::Process(args) => args.run(),
+        Command::Compare(args) => args.run(),
         Command::Demo(args) => args.run(),
         Command::Eval(args) => args.run(),
         Command::Enhance(args) => args.run(),

@@ -42,6 +42,11 @@ pub struct Args {
     /// to test IMU aiding through textureless frames.
     #[arg(long, value_name = "T")]
     pub jolt: Vec<f64>,
+    /// Start with a turn on the spot: the diver starts turned 90 deg and turns back over S
+    /// seconds while holding the place, then swims (a mostly rotating start for the monocular
+    /// initialisation). 0: none.
+    #[arg(long, default_value_t = 0.0)]
+    pub spin_start: f64,
     /// A near-bottom sediment plume from START for LEN seconds (from the dive start;
     /// repeatable): a soft-edged brown-grey cloud of silt rises from the seabed, grows and
     /// drifts across part of the view, the reef partly visible through it; sim.json lists the
@@ -88,6 +93,10 @@ impl Args {
             blackouts: self.blackout.clone(),
             sediment: self.sediment.clone(),
             jolts: self.jolt.clone(),
+            motion: crate::sim::motion::MotionParams {
+                spin_start_s: self.spin_start,
+                ..crate::sim::motion::MotionParams::default()
+            },
             markers: self.markers,
             imu_bias_scale: self.imu_bias_scale,
             ..SimParams::default()

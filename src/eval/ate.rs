@@ -19,7 +19,10 @@ pub struct AteSummary {
     pub rpe_rot_deg: f64,
     pub path_length_m: f64,
     pub ate_percent_of_path: f64,
-    /// The SE(3) alignment of the estimate's world frame onto the ground truth's, as the ATE
+    /// The alignment the errors were computed after, and its scale (1 for SE(3)).
+    pub align: Alignment,
+    pub scale: f64,
+    /// The alignment of the estimate's world frame onto the ground truth's, as the ATE
     /// applies it: map points carry over with it for errors against a true surface.
     #[serde(skip)]
     pub truth_from_estimate: Similarity,
@@ -41,11 +44,22 @@ fn as_trajectory(poses: &[StampedPose]) -> Trajectory {
     }
 }
 
-/// Errors of `estimate` against `truth`; `None` when they cannot be associated or aligned.
+/// Errors of `estimate` against `truth` after an SE(3) alignment (a metric estimate); `None`
+/// when they cannot be associated or aligned.
 pub fn ate_se3(truth: &[StampedPose], estimate: &[StampedPose]) -> Option<AteSummary> {
+    ate(truth, estimate, Alignment::Se3)
+}
+
+/// Errors of `estimate` against `truth` after the alignment `align` (Sim(3) for a monocular
+/// estimate, whose scale is unknown); `None` when they cannot be associated or aligned.
+pub fn ate(
+    truth: &[StampedPose],
+    estimate: &[StampedPose],
+    align: Alignment,
+) -> Option<AteSummary> {
     let (gt, est) = (as_trajectory(truth), as_trajectory(estimate));
     let params = EvalParams {
-        align: Alignment::Se3,
+        align,
         max_diff_s: 0.01,
         delta_frames: 1,
     };
@@ -72,6 +86,8 @@ pub fn ate_se3(truth: &[StampedPose], estimate: &[StampedPose]) -> Option<AteSum
         } else {
             f64::NAN
         },
+        align,
+        scale: e.alignment.scale,
         truth_from_estimate: e.alignment,
     })
 }

@@ -39,7 +39,7 @@ use serde::Serialize;
 
 pub use align::{AlignError, Similarity, umeyama};
 pub use associate::{AssociateError, Pair, associate};
-pub use ate::{AteSummary, ate_se3};
+pub use ate::{AteSummary, ate, ate_se3};
 pub use formats::{
     FormatError, PoseMatrix, Trajectory, TrajectoryFormat, TrajectoryPose, parse_trajectory,
     read_trajectory,

@@ -1063,8 +1063,17 @@ pub struct InitParams {
     pub max_iterations: usize,
     /// Choose the homography when `S_H / (S_H + S_F)` exceeds this.
     pub homography_ratio: f64,
-    /// The median parallax of the good points must reach this.
+    /// With `Some(r)`, the essential matrix only when the ratio is below `r` (else
+    /// [`InitError::Undecided`]): between `r` and `homography_ratio` a homography explains the
+    /// views nearly as well, so the motion is close to a pure rotation (or the scene to a
+    /// plane) and the translation the essential matrix gives is poorly determined.
+    pub epipolar_max_ratio: Option<f64>,
+    /// The parallax of the good points must reach this: their median, or with
+    /// `parallax_rank = Some(k)` the `k`-th largest (ORB-SLAM's test, `k = 50`: enough points
+    /// with parallax, whatever the rest have; forward motion leaves the points near the focus of
+    /// expansion without any).
     pub min_parallax_deg: f64,
+    pub parallax_rank: Option<usize>,
     /// At least this many good points (in front, reprojection below `2 σ`)…
     pub min_triangulated: usize,
     /// …and at least this fraction of the chosen model's inliers.
@@ -1080,7 +1089,9 @@ impl Default for InitParams {
             confidence: 0.999,
             max_iterations: 200,
             homography_ratio: 0.45,
+            epipolar_max_ratio: None,
             min_parallax_deg: 1.0,
+            parallax_rank: None,
             min_triangulated: 50,
             min_good_fraction: 0.9,
             ambiguity_ratio: 0.75,
@@ -1122,6 +1133,10 @@ pub enum InitError {
     TooFewCorrespondences { pairs: usize, needed: usize },
     #[error("neither a homography nor an essential matrix fits")]
     NoModel,
+    #[error(
+        "a homography explains the views nearly as well as the essential matrix (ratio {ratio:.3})"
+    )]
+    Undecided { ratio: f64 },
     #[error("{model:?}: {inliers} inliers, at least {needed} are needed")]
     TooFewInliers {
         model: TwoViewModel,
@@ -1134,7 +1149,7 @@ pub enum InitError {
         triangulated: usize,
         needed: usize,
     },
-    #[error("{model:?}: median parallax {parallax_deg:.3} deg below {min_deg} deg")]
+    #[error("{model:?}: parallax {parallax_deg:.3} deg below {min_deg} deg")]
     LowParallax {
         model: TwoViewModel,
         parallax_deg: f64,
@@ -1252,9 +1267,9 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// paper). The chosen model's candidate poses are triangulated on its inliers; the best must
 /// have at least `max(min_triangulated, min_good_fraction · inliers)` good points (in front of
 /// both cameras, reprojection error at most `2 σ` in both views), a runner-up with fewer than
-/// `ambiguity_ratio` times as many, and a median parallax of at least `min_parallax_deg`.
-/// (ORB-SLAM takes the 50th-largest parallax instead of the median, and for the fundamental
-/// matrix an ambiguity ratio of 0.7.)
+/// `ambiguity_ratio` times as many, and a parallax of at least `min_parallax_deg` (the median, or
+/// with `parallax_rank` ORB-SLAM's `k`-th largest; ORB-SLAM also takes an ambiguity ratio of 0.7
+/// for the fundamental matrix).
 ///
 /// The pose's translation has unit length and the points are at that scale.
 ///
@@ -1282,6 +1297,9 @@ pub fn initialize(
         return Err(InitError::NoModel);
     }
     let ratio = sh / (sh + sf);
+    if ratio <= params.homography_ratio && params.epipolar_max_ratio.is_some_and(|r| ratio >= r) {
+        return Err(InitError::Undecided { ratio });
+    }
     let (model, chosen) = match (ratio > params.homography_ratio, h, e) {
         (true, Some(h), _) => (TwoViewModel::Homography, h),
         (false, _, Some(e)) => (TwoViewModel::Essential, e),
@@ -1328,11 +1346,21 @@ pub fn initialize(
             second,
         });
     }
-    let parallax = median(points.iter().map(|p| p.parallax_deg).collect());
-    if parallax < params.min_parallax_deg {
+    let parallaxes: Vec<f64> = points.iter().map(|p| p.parallax_deg).collect();
+    let tested = match params.parallax_rank {
+        None => median(parallaxes.clone()),
+        Some(k) => {
+            let mut sorted = parallaxes.clone();
+            sorted.sort_by(|a, b| b.total_cmp(a));
+            let rank = k.saturating_sub(1).min(sorted.len().saturating_sub(1));
+            sorted.get(rank).copied().unwrap_or(f64::NAN)
+        }
+    };
+    let parallax = median(parallaxes);
+    if tested.is_nan() || tested < params.min_parallax_deg {
         return Err(InitError::LowParallax {
             model,
-            parallax_deg: parallax,
+            parallax_deg: tested,
             min_deg: params.min_parallax_deg,
         });
     }
@@ -1732,6 +1760,70 @@ mod tests {
             });
             assert!(hit);
         }
+    }
+
+    #[test]
+    fn forward_motion_initialises_on_the_kth_largest_parallax_not_the_median() {
+        // Straight ahead: points near the focus of expansion have almost no parallax.
+        let pose = Isometry3::new(Vector3::new(0.0, 0.0, -0.2), Vector3::new(0.0, 0.01, 0.0));
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (_, mut pairs) = general_scene(&pose, 300, &mut rng);
+        add_noise(&mut pairs, SIGMA, 0.0, &mut rng);
+        let median = InitParams::default();
+        let median_result = initialize(&pairs, &median, &mut ChaCha8Rng::seed_from_u64(1));
+        assert!(
+            matches!(median_result, Err(InitError::LowParallax { .. })),
+            "{:?}",
+            median_result.map(|i| i.median_parallax_deg)
+        );
+        let ranked = InitParams {
+            parallax_rank: Some(50),
+            ..median
+        };
+        let init = match initialize(&pairs, &ranked, &mut ChaCha8Rng::seed_from_u64(1)) {
+            Ok(init) => init,
+            Err(e) => panic!("50 points with more than 1 deg: {e}"),
+        };
+        assert!(init.median_parallax_deg < 1.0);
+        let mut p: Vec<f64> = init.points.iter().map(|q| q.parallax_deg).collect();
+        p.sort_by(|a, b| b.total_cmp(a));
+        assert!(p[49] >= 1.0);
+        assert!(
+            direction_error(
+                &init.cam2_from_cam1.translation.vector,
+                &pose.translation.vector
+            ) < 5e-2
+        );
+    }
+
+    #[test]
+    fn an_essential_matrix_too_close_to_a_homography_is_undecided() {
+        let pose = Isometry3::new(
+            Vector3::new(0.6, 0.1, 0.05),
+            Vector3::new(0.02, -0.08, 0.03),
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (_, mut pairs) = general_scene(&pose, 200, &mut rng);
+        add_noise(&mut pairs, SIGMA, 0.1, &mut rng);
+        let params = InitParams::default();
+        let ratio = initialize(&pairs, &params, &mut ChaCha8Rng::seed_from_u64(1))
+            .expect("general initialisation")
+            .ratio_homography;
+        let strict = InitParams {
+            epipolar_max_ratio: Some(ratio - 0.01),
+            ..params
+        };
+        let result = initialize(&pairs, &strict, &mut ChaCha8Rng::seed_from_u64(1));
+        assert!(
+            matches!(result, Err(InitError::Undecided { .. })),
+            "{:?}",
+            result.map(|i| i.ratio_homography)
+        );
+        let lenient = InitParams {
+            epipolar_max_ratio: Some(ratio + 0.01),
+            ..params
+        };
+        assert!(initialize(&pairs, &lenient, &mut ChaCha8Rng::seed_from_u64(1)).is_ok());
     }
 
     #[test]

@@ -43,9 +43,11 @@
 //! - `solver`: the stereo solver (3D-3D pairs, RANSAC + Horn, LM, the disparity offset).
 //! - `inertial`: the inertial aid's glue (rotation prior, velocity, dead reckoning, gravity).
 
+pub mod bundle;
 pub mod front_end;
 mod inertial;
 mod keyframe;
+pub mod mono;
 pub mod params;
 mod solver;
 mod stereo;
@@ -55,6 +57,7 @@ use serde::Serialize;
 use crate::stereo::rectify::RectifyError;
 
 pub use front_end::{FrontEnd, PreparedFrame, disparity_at};
+pub use mono::{MonoOdometry, MonoParams};
 pub use params::{MotionCost, VoParams};
 pub use stereo::StereoOdometry;
 
@@ -77,6 +80,8 @@ pub enum PoseSource {
     Inertial,
     /// Lost, without an IMU: constant velocity.
     ConstantVelocity,
+    /// No pose: the monocular path has no map yet.
+    Uninitialised,
 }
 
 impl PoseSource {
@@ -86,6 +91,7 @@ impl PoseSource {
             Self::Vision => "vision",
             Self::Inertial => "inertial",
             Self::ConstantVelocity => "constant_velocity",
+            Self::Uninitialised => "uninitialised",
         }
     }
 }

@@ -238,6 +238,14 @@ impl SimParams {
         if !(self.imu_bias_scale.is_finite() && self.imu_bias_scale >= 0.0) {
             return bad("IMU bias scale", self.imu_bias_scale, "a scale >= 0");
         }
+        let spin = self.motion.spin_start_s;
+        if !(spin.is_finite() && spin >= 0.0 && spin < self.seconds) {
+            return bad(
+                "spin start",
+                spin,
+                "0 <= S < seconds (0: no turn on the spot)",
+            );
+        }
         for &t in &self.jolts {
             if !(t.is_finite() && (0.0..=self.seconds).contains(&t)) {
                 return bad(
@@ -338,6 +346,9 @@ pub struct DiveSummary {
     /// Centre of each jolt in seconds (left out when there are none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub jolts: Vec<f64>,
+    /// Length of the turn on the spot at the start (s; left out without one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spin_start_s: Option<f64>,
     /// True centres `[x, y, z]` (m, world) of the survey markers, on the rendered surface (left
     /// out without markers).
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -971,6 +982,7 @@ fn write_dive(
                 .collect()
         }),
         jolts: params.jolts.clone(),
+        spin_start_s: (params.motion.spin_start_s > 0.0).then_some(params.motion.spin_start_s),
         markers: world.markers.iter().map(|m| [m.x, m.y, m.z]).collect(),
         marker_distance_m: match world.markers.as_slice() {
             [a, b] => Some((a - b).norm()),

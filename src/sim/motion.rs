@@ -110,6 +110,50 @@ pub struct MotionParams {
     pub roll_rad: f64,
     pub pitch_rad: f64,
     pub yaw_rad: f64,
+    /// A turn on the spot before the swim (0: none): the diver starts turned by
+    /// [`SPIN_RAD`] of yaw, turns back over this long (s) while holding the place (the forward
+    /// speed ramps up only around its end, see [`forward_ramp`]), then swims the transect.
+    pub spin_start_s: f64,
+}
+
+/// The yaw the diver turns through on the spot (rad) in a spin start.
+pub const SPIN_RAD: f64 = std::f64::consts::FRAC_PI_2;
+/// How long the forward speed takes to ramp up at the end of a spin start (s).
+pub const SPIN_RAMP_S: f64 = 1.0;
+
+/// Smootherstep `6u⁵ - 15u⁴ + 10u³` on `[0, 1]` (0 below, 1 above) and its first two
+/// derivatives in `u`.
+fn smootherstep(u: f64) -> [f64; 3] {
+    if u <= 0.0 {
+        return [0.0; 3];
+    }
+    if u >= 1.0 {
+        return [1.0, 0.0, 0.0];
+    }
+    let (u2, u3) = (u * u, u * u * u);
+    [
+        u3 * (10.0 - 15.0 * u + 6.0 * u2),
+        30.0 * u2 * (1.0 - u) * (1.0 - u),
+        60.0 * u * (1.0 - 3.0 * u + 2.0 * u2),
+    ]
+}
+
+/// The distance travelled at unit forward speed by `t_s` (and its two time derivatives) when
+/// the speed ramps from 0 to 1 with a smootherstep over [`SPIN_RAMP_S`] centred at `end_s`:
+/// with `u = (t - end) / D + 1/2`, `x = D ∫₀ᵘ s = D (u⁶ - 3u⁵ + 5u⁴/2)` inside the ramp and
+/// `D (1/2 + u - 1)` after it.
+pub fn forward_ramp(t_s: f64, end_s: f64) -> [f64; 3] {
+    let d = SPIN_RAMP_S;
+    let u = (t_s - end_s) / d + 0.5;
+    let s = smootherstep(u);
+    let x = if u <= 0.0 {
+        0.0
+    } else if u >= 1.0 {
+        d * (u - 0.5)
+    } else {
+        d * u.powi(4) * (u * u - 3.0 * u + 2.5)
+    };
+    [x, s[0], s[1] / d]
 }
 
 impl Default for MotionParams {
@@ -123,6 +167,7 @@ impl Default for MotionParams {
             roll_rad: 6_f64.to_radians(),
             pitch_rad: 4_f64.to_radians(),
             yaw_rad: 5_f64.to_radians(),
+            spin_start_s: 0.0,
         }
     }
 }
@@ -198,12 +243,25 @@ impl DiverMotion {
             }
         }
         let v = self.params.speed_m_s;
-        let position = Vector3::new(v * t_s + sx[0], sy[0], self.params.altitude_m + sz[0]);
-        let velocity = Vector3::new(v + sx[1], sy[1], sz[1]);
-        let accel = Vector3::new(sx[2], sy[2], sz[2]);
+        // Forward: `v t`, or with a spin start the ramped distance.
+        let spin = self.params.spin_start_s;
+        let forward = if spin > 0.0 {
+            forward_ramp(t_s, spin).map(|f| v * f)
+        } else {
+            [v * t_s, v, 0.0]
+        };
+        let position = Vector3::new(forward[0] + sx[0], sy[0], self.params.altitude_m + sz[0]);
+        let velocity = Vector3::new(forward[1] + sx[1], sy[1], sz[1]);
+        let accel = Vector3::new(forward[2] + sx[2], sy[2], sz[2]);
         let [r, rd, _] = roll;
         let [p, pd, _] = sum(&self.pitch, t_s);
-        let [y, yd, _] = sum(&self.yaw, t_s);
+        let [mut y, mut yd, _] = sum(&self.yaw, t_s);
+        if spin > 0.0 {
+            // Turned by -SPIN_RAD at the start, back to the transect's heading at `spin`.
+            let g = smootherstep(t_s / spin);
+            y -= SPIN_RAD * (1.0 - g[0]);
+            yd += SPIN_RAD * g[1] / spin;
+        }
         let rotation = UnitQuaternion::from_euler_angles(r, p, y) * self.mount;
         let (sr, cr) = r.sin_cos();
         let (sp, cp) = p.sin_cos();
@@ -268,6 +326,55 @@ mod tests {
                 s.angular_rate_in_body_rad_s
             );
         }
+    }
+
+    #[test]
+    fn spin_start_derivatives_match_finite_differences_and_it_turns_on_the_spot() {
+        let params = MotionParams {
+            spin_start_s: 2.5,
+            ..MotionParams::default()
+        };
+        let mount = UnitQuaternion::from_euler_angles(0.3, -1.2, 2.0);
+        let m = DiverMotion::random(params, mount, &mut ChaCha8Rng::seed_from_u64(4));
+        let h = 1e-4;
+        for k in 0..=200 {
+            let t = 0.01 + k as f64 * 0.0213;
+            let s = m.state(t);
+            let (a, b) = (m.state(t - h), m.state(t + h));
+            let v_fd = (b.world_from_body.translation.vector
+                - a.world_from_body.translation.vector)
+                / (2.0 * h);
+            assert!((v_fd - s.velocity_in_world_m_s).norm() < 1e-6, "t = {t}");
+            let acc_fd = (b.velocity_in_world_m_s - a.velocity_in_world_m_s) / (2.0 * h);
+            assert!((acc_fd - s.accel_in_world_m_s2).norm() < 1e-5, "t = {t}");
+            let rel = a.world_from_body.rotation.inverse() * b.world_from_body.rotation;
+            let w_fd = rel.scaled_axis() / (2.0 * h);
+            assert!(
+                (w_fd - s.angular_rate_in_body_rad_s).norm() < 1e-6,
+                "t = {t}"
+            );
+        }
+        // Before the ramp the diver holds the place (only the sway and bob move it); after, it
+        // swims at the transect's speed, heading as without the spin.
+        let forward = |t: f64| forward_ramp(t, 2.5);
+        assert_eq!(forward(1.9), [0.0; 3]);
+        assert!((forward(4.0)[0] - 1.5).abs() < 1e-12);
+        assert_eq!(forward(4.0)[1], 1.0);
+        let plain = DiverMotion::random(
+            MotionParams::default(),
+            mount,
+            &mut ChaCha8Rng::seed_from_u64(4),
+        );
+        let (a, b) = (m.state(3.5), plain.state(3.5));
+        assert!(
+            a.world_from_body
+                .rotation
+                .angle_to(&b.world_from_body.rotation)
+                < 1e-12
+        );
+        let start = m.state(0.0).world_from_body.rotation;
+        let turned = plain.state(0.0).world_from_body.rotation;
+        assert!((start.angle_to(&turned) - SPIN_RAD).abs() < 1e-9);
     }
 
     #[test]

@@ -1,0 +1,142 @@
+//! What a job reads before its first frame: the recording, its calibration, the cameras of the
+//! mode, the ground truth (for scoring only), the inertial aid and the start's level.
+
+use nalgebra::Isometry3;
+
+use super::JobConfig;
+use crate::error::{bad_argument, bad_input};
+use crate::imu::{BiasParams, InertialAid, InertialData};
+use crate::io::euroc::{EurocRecording, ReadOptions, SyncedFrame, read_euroc};
+use crate::io::tum::{StampedPose, read_tum};
+use crate::rig::Calibration;
+use crate::rig::rigfile::Mode;
+
+/// The start's level is the accelerometer's mean over this long a window (ns)...
+const START_WINDOW_NS: i64 = 500_000_000;
+/// ... the first still enough one that begins within this long of the first frame (ns).
+const START_SEARCH_NS: i64 = 2_000_000_000;
+
+/// A job's inputs, read and checked.
+pub struct Inputs {
+    pub recording: EurocRecording,
+    pub calib: Calibration,
+    pub mode: Mode,
+    /// The cameras the mode uses, reference first.
+    pub cameras: Vec<usize>,
+    /// The ground truth, to score the run (never to start it).
+    pub truth: Option<Vec<StampedPose>>,
+    /// The synchronised frames (at least one).
+    pub frames: Vec<SyncedFrame>,
+    pub aid: Option<InertialAid>,
+    /// `world_from_body` of the first frame.
+    pub start: Isometry3<f64>,
+}
+
+/// Read and check the inputs of `config`.
+///
+/// # Errors
+/// Bad input: an unreadable recording, calibration or ground truth, a mode the cameras do not
+/// allow, no synchronised frames.
+pub fn read(config: &JobConfig) -> anyhow::Result<Inputs> {
+    let recording = read_euroc(&config.input, &ReadOptions::default())
+        .map_err(|e| bad_input(&e.path, &e.kind))?;
+    let calib = match &config.calib {
+        Some(path) => Calibration::from_yaml_file(path).map_err(|e| bad_input(path, e))?,
+        None => recording.calibration.clone().ok_or_else(|| {
+            bad_input(
+                &config.input,
+                "no sensor.yaml calibration in the recording: give --calib FILE",
+            )
+        })?,
+    };
+    let n_cams = recording.cameras.len().min(calib.cameras.len());
+    let mode = config.mode.unwrap_or_else(|| Mode::for_cameras(n_cams));
+    let cameras: Vec<usize> = match mode {
+        Mode::Trinocular if n_cams >= 3 => vec![0, 1, 2],
+        Mode::Stereo if n_cams >= 2 => vec![0, 1],
+        Mode::Mono => match config.camera.unwrap_or(0) {
+            c if c < n_cams => vec![c],
+            c => {
+                return Err(bad_argument(format!(
+                    "--camera {c}: the recording and calibration have {n_cams} camera(s)"
+                )));
+            }
+        },
+        _ => {
+            return Err(bad_input(
+                &config.input,
+                format!("{mode:?} mode needs more cameras than the {n_cams} found"),
+            ));
+        }
+    };
+    let truth: Option<Vec<StampedPose>> = match (&config.gt, &recording.ground_truth) {
+        (Some(path), _) => Some(read_tum(path).map_err(|e| bad_input(path, e))?),
+        (None, Some(gt)) => Some(
+            gt.states
+                .iter()
+                .map(|s| StampedPose {
+                    t_ns: s.t_ns,
+                    world_from_frame: s.world_from_body,
+                })
+                .collect(),
+        ),
+        (None, None) => None,
+    };
+    let frames = recording.synchronised(crate::io::euroc::DEFAULT_SYNC_TOLERANCE_NS);
+    if frames.is_empty() {
+        return Err(bad_input(&config.input, "no synchronised camera frames"));
+    }
+    let aid = if config.no_imu {
+        None
+    } else {
+        inertial_aid(&recording, &calib)
+    };
+    // The start is the accelerometer's level (or the orientation sensor's attitude), never the
+    // ground truth's pose: the truth only scores the run (see `summary.json`), so a recording
+    // gives the same trajectory and map with or without it. Without an inertial sensor the
+    // start is the identity.
+    let level = aid
+        .as_ref()
+        .and_then(|a| a.level_start(frames[0].t_ns, START_WINDOW_NS, START_SEARCH_NS));
+    let start = level.map_or_else(Isometry3::identity, |q| {
+        Isometry3::from_parts(nalgebra::Translation3::identity(), q)
+    });
+    Ok(Inputs {
+        recording,
+        calib,
+        mode,
+        cameras,
+        truth,
+        frames,
+        aid,
+        start,
+    })
+}
+
+/// The inertial aid from the recording's `imu0` (gyro + accelerometer) or else `orient0`, with
+/// the calibration's IMU entry (or the stream's own `sensor.yaml`); `None` without either.
+pub fn inertial_aid(rec: &EurocRecording, calib: &Calibration) -> Option<InertialAid> {
+    if let Some(imu) = rec.imu.as_ref().filter(|s| s.samples.len() > 1) {
+        let c = calib
+            .imu
+            .clone()
+            .filter(|c| c.kind == crate::rig::ImuKind::GyroAccel)
+            .or_else(|| imu.calibration.clone())?;
+        return Some(InertialAid::new(
+            InertialData::Gyro(imu.samples.clone()),
+            c,
+            BiasParams::default(),
+        ));
+    }
+    let orient = rec.orientation.as_ref().filter(|s| s.samples.len() > 1)?;
+    let c = calib
+        .imu
+        .clone()
+        .filter(|c| c.kind == crate::rig::ImuKind::Orientation)
+        .or_else(|| orient.calibration.clone())?;
+    Some(InertialAid::new(
+        InertialData::Orientation(orient.samples.clone()),
+        c,
+        BiasParams::default(),
+    ))
+}

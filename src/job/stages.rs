@@ -1,0 +1,209 @@
+//! The frames through four threads in a pipeline: a loader decodes the next frames' images (and
+//! enhances them), the front end rectifies them, matches them and builds the pyramid (the
+//! images alone decide those), the odometry runs on the caller's thread, and the map fuses the
+//! last tracked frame's points. Each stage keeps the order of the frames, so the results equal
+//! a serial run. (Two front ends on alternate frames kept the 2 cores busier but gave no more
+//! frames per second.)
+
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::time::Instant;
+
+use image::GrayImage;
+use nalgebra::Vector3;
+
+use super::Observer;
+use super::map::{Fusion, MAP_MAX_SIGMA_Z_M, MAP_STEP_PX, Rays, turned_points};
+use crate::enhance::{EnhanceParams, Method};
+use crate::error::bad_input;
+use crate::io::euroc::SyncedFrame;
+use crate::map::{MapPoint, Octree};
+use crate::odometry::{FrontEnd, PreparedFrame, StereoOdometry};
+
+/// The frames' points wait for the world's levelling (see `VoParams::level_at_first_gravity`)
+/// at most this many tracked frames; after them the world stays as it is.
+const MAX_WAIT_FOR_LEVEL_FRAMES: usize = 150;
+
+/// What the threads hand back besides the odometry's own record.
+pub(super) struct Ran {
+    pub octree: Octree,
+    /// Free-space rays not cast yet.
+    pub rays: Rays,
+    /// Time fusing the frames into the map, and enhancing the images (ms).
+    pub map_ms: f64,
+    pub enhance_ms: f64,
+}
+
+/// One frame's images, loaded (and enhanced), in the order of the odometry's cameras.
+pub(super) type Loaded = anyhow::Result<(i64, Vec<GrayImage>)>;
+/// One frame's points for the map, and the eye they were seen from.
+type FramePoints = (Vec<MapPoint>, Vector3<f64>);
+
+/// Run every frame through the threads.
+///
+/// # Errors
+/// An unreadable image (bad input), images that do not match the calibration, a cancelled
+/// job, or a panicked thread.
+pub(super) fn run(
+    vo: &mut StereoOdometry,
+    frames: &[SyncedFrame],
+    cameras: &[usize],
+    method: Method,
+    octree: Octree,
+    observer: &dyn Observer,
+) -> anyhow::Result<Ran> {
+    // The enhancement runs on its own one-thread pool: the methods' parallel rows would
+    // otherwise queue behind the front end's work in the global pool, and the loader would wait
+    // for them instead of overlapping them (same result either way: every method equals its
+    // serial run).
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .thread_name(|_| "enhance".into())
+        .build()
+        .map_err(|e| anyhow::anyhow!("the enhancement's thread: {e}"))?;
+    std::thread::scope(|scope| -> anyhow::Result<Ran> {
+        let (frame_tx, frame_rx) = sync_channel(2);
+        let (map_tx, map_rx) = sync_channel::<FramePoints>(2);
+        let (image_tx, image_rx) = sync_channel(2);
+        let loader = scope.spawn(move || load(frames, cameras, method, &pool, &image_tx));
+        let front = vo.front_end();
+        let front_end = scope.spawn(move || prepare(&front, image_rx, &frame_tx));
+        let mapper = scope.spawn(move || {
+            let mut fusion = Fusion::new(octree);
+            let mut ms = 0.0;
+            for (points, eye) in map_rx {
+                let t_map = Instant::now();
+                fusion.add(&points, eye);
+                ms += t_map.elapsed().as_secs_f64() * 1e3;
+            }
+            let (octree, rays) = fusion.into_parts();
+            (octree, rays, ms)
+        });
+        let tracked = track(vo, frame_rx, &map_tx, observer);
+        drop(map_tx);
+        let enhance_ms = loader
+            .join()
+            .map_err(|_| anyhow::anyhow!("the frame loader panicked"))?;
+        front_end
+            .join()
+            .map_err(|_| anyhow::anyhow!("the front end panicked"))?;
+        let (octree, rays, map_ms) = mapper
+            .join()
+            .map_err(|_| anyhow::anyhow!("the map thread panicked"))?;
+        tracked?;
+        Ok(Ran {
+            octree,
+            rays,
+            map_ms,
+            enhance_ms,
+        })
+    })
+}
+
+/// The loader: each frame's images decoded, enhanced with `method` on `pool`, turned gray, and
+/// sent on; the time spent enhancing (ms). Stops at the first error (sent on) or when the front
+/// end has gone.
+pub(super) fn load(
+    frames: &[SyncedFrame],
+    cameras: &[usize],
+    method: Method,
+    pool: &rayon::ThreadPool,
+    image_tx: &SyncSender<Loaded>,
+) -> f64 {
+    let params = EnhanceParams::default();
+    let mut enhance_ms = 0.0;
+    for f in frames {
+        let loaded = f
+            .load()
+            .map_err(|e| bad_input(&e.path, &e.kind))
+            .and_then(|frame| {
+                let t = Instant::now();
+                let images = cameras
+                    .iter()
+                    .map(|&i| match method {
+                        Method::None => Ok(frame.images[i].to_luma8()),
+                        m => pool
+                            .install(|| crate::enhance::enhance(&frame.images[i], m, &params))
+                            .map(|e| e.to_luma8()),
+                    })
+                    .collect::<Result<Vec<GrayImage>, _>>()?;
+                if method != Method::None {
+                    enhance_ms += t.elapsed().as_secs_f64() * 1e3;
+                }
+                Ok((f.t_ns, images))
+            });
+        let failed = loaded.is_err();
+        if image_tx.send(loaded).is_err() || failed {
+            break;
+        }
+    }
+    enhance_ms
+}
+
+/// The front end: each loaded frame prepared and sent on, until an error (sent on) or the
+/// odometry has gone.
+fn prepare(
+    front: &FrontEnd,
+    image_rx: Receiver<Loaded>,
+    frame_tx: &SyncSender<anyhow::Result<PreparedFrame>>,
+) {
+    for loaded in image_rx {
+        let prepared = loaded.and_then(|(t_ns, images)| Ok(front.prepare(t_ns, &images)?));
+        let failed = prepared.is_err();
+        if frame_tx.send(prepared).is_err() || failed {
+            break;
+        }
+    }
+}
+
+/// The odometry on every prepared frame, each tracked frame's points sent to the map. Until
+/// the first gravity measurement has levelled the world (half a second of tracked frames in),
+/// the frames' points wait here, then join the map turned as the poses were.
+fn track(
+    vo: &mut StereoOdometry,
+    frame_rx: Receiver<anyhow::Result<PreparedFrame>>,
+    map_tx: &SyncSender<FramePoints>,
+    observer: &dyn Observer,
+) -> anyhow::Result<()> {
+    let mut waiting: Vec<FramePoints> = Vec::new();
+    'frames: for prepared in frame_rx {
+        if observer.cancelled() {
+            anyhow::bail!("cancelled");
+        }
+        let was_settled = vo.world_settled();
+        let status = vo.push_prepared(prepared?);
+        if !vo.world_settled() && waiting.len() >= MAX_WAIT_FOR_LEVEL_FRAMES {
+            vo.give_up_levelling();
+        }
+        if vo.world_settled() && !was_settled {
+            // This frame levelled the world (or gave up): the points before it turn as the
+            // poses did.
+            let turn = vo.levelling();
+            for (points, eye) in waiting.drain(..) {
+                let sent = match turn {
+                    Some(c) => (turned_points(points, &c), c * eye),
+                    None => (points, eye),
+                };
+                if map_tx.send(sent).is_err() {
+                    break 'frames;
+                }
+            }
+        }
+        if !status.lost {
+            let points = vo.frame_points(MAP_STEP_PX, MAP_MAX_SIGMA_Z_M);
+            let eye = vo.eye_in_world();
+            if !vo.world_settled() {
+                waiting.push((points, eye));
+            } else if map_tx.send((points, eye)).is_err() {
+                break;
+            }
+        }
+        observer.frame_done(&status);
+    }
+    // Never levelled (no gravity measurement in a short recording): as they are.
+    for sent in waiting {
+        if map_tx.send(sent).is_err() {
+            break;
+        }
+    }
+    Ok(())
+}

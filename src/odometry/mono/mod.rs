@@ -1,0 +1,612 @@
+//! The monocular path: one camera's frames into a trajectory up to scale, on the same core as
+//! the stereo path (corners, KLT, RANSAC, LM, the inertial aid's gyro).
+//!
+//! Each frame ([`MonoOdometry::push`]):
+//! 1. **Tracks**: every feature followed from the previous frame by pyramidal KLT with its
+//!    forward-backward check (the guess moved by the gyro's rotation where there is one), and
+//!    undistorted to normalised coordinates with the camera model.
+//! 2. **Initialisation** (until a map exists): the first frame with enough corners is the
+//!    reference; each later frame tries the two-view initialisation against it
+//!    ([`crate::geometry::two_view::initialize`]: a homography and an essential matrix by
+//!    RANSAC, ORB-SLAM's score ratio choosing between them, so a flat seabed works; cheirality,
+//!    parallax and ambiguity checks). A weak attempt waits for more motion; when the reference's
+//!    tracks thin out below [`MonoParams::min_init_tracks`] or
+//!    [`MonoParams::max_init_frames`] pass (the camera mostly turned), the current frame becomes
+//!    the new reference instead of waiting. The map's scale is the two views' baseline (`|t| =
+//!    1`); the world frame is the reference camera's.
+//! 3. **Tracking**: the tracks with a map point give 2D-3D correspondences; P3P in RANSAC with
+//!    a fourth point, then LM on the reprojection error with a Huber loss
+//!    ([`crate::geometry::pnp::ransac_pnp`]). Tracks whose point is an outlier are dropped.
+//! 4. **Keyframes**: a tracked frame becomes a keyframe when its inliers fall below
+//!    [`MonoParams::keyframe_ratio`] of the last keyframe's, when the live tracks thin below
+//!    [`MonoParams::min_tracks`], or [`MonoParams::max_keyframe_gap`] frames after the last.
+//!    There, the tracks with a point add an observation, the others are triangulated between
+//!    the keyframe they were born in and this one (parallax and reprojection checks), the local
+//!    bundle adjustment runs over the last [`MonoParams::window`] keyframes (the oldest two
+//!    fixed: the gauge), points that no longer fit are culled, and new corners are detected
+//!    away from the live tracks.
+//! 5. **Lost**: a frame with too few inliers takes the predicted pose (constant velocity in
+//!    SE(3), the rotation from the gyro where there is one) and is marked lost; after
+//!    [`MonoParams::reinit_after_lost`] lost frames in a row the map is given up and the path
+//!    initialises anew (a new world frame and scale: the trajectory's later part is not in the
+//!    earlier part's frame; relocalisation against old keyframes with ORB descriptors and
+//!    joining maps are not built yet).
+//!
+//! The gyro (when the recording has one) predicts each frame's rotation, and the vision
+//! rotations between keyframes teach its bias, as in the stereo path. The scale stays unknown:
+//! the trajectory is scored after a Sim(3) alignment.
+
+pub mod map;
+
+use image::GrayImage;
+use nalgebra::{Isometry3, UnitQuaternion, Vector2};
+use rand::SeedableRng;
+use rand::rngs::ChaCha8Rng;
+
+use super::bundle::BundleParams;
+use super::{FrameStatus, PoseSource, StageMs};
+use crate::geometry::pnp::{PnpCorrespondence, PnpParams, ransac_pnp};
+use crate::geometry::two_view::{Correspondence, InitParams, PointLimits, initialize};
+use crate::imu::InertialAid;
+use crate::io::tum::StampedPose;
+use crate::rig::Camera;
+use crate::track::features::{FeatureParams, good_features};
+use crate::track::klt::{KltParams, Pyramid, track};
+use map::{FeatureTrack, MonoMap};
+
+/// Parameters of the monocular path.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MonoParams {
+    pub features: FeatureParams,
+    pub klt: KltParams,
+    pub init: InitParams,
+    pub pnp: PnpParams,
+    /// New points: parallax and reprojection limits (normalised units).
+    pub limits: PointLimits,
+    pub bundle: BundleParams,
+    /// The camera's focal length (px): pixel thresholds to normalised units. Set from the
+    /// camera by [`MonoOdometry::new`].
+    pub focal_px: f64,
+    /// Image noise (px): the initialisation's and the PnP's thresholds are in its units.
+    pub sigma_px: f64,
+    /// A keyframe's observations with a residual above this after the local BA are dropped (px).
+    pub cull_px: f64,
+    /// Keyframes in the local bundle adjustment.
+    pub window: usize,
+    /// A frame becomes a keyframe when its inliers fall below this fraction of the last
+    /// keyframe's...
+    pub keyframe_ratio: f64,
+    /// ... or fewer live tracks than this remain...
+    pub min_tracks: usize,
+    /// ... or this many frames after the last keyframe.
+    pub max_keyframe_gap: usize,
+    /// The initialisation's reference is replaced when fewer of its tracks than this remain...
+    pub min_init_tracks: usize,
+    /// ... or this many frames after it without an initialisation.
+    pub max_init_frames: usize,
+    /// A frame with fewer PnP inliers than this is lost.
+    pub min_inliers: usize,
+    /// Lost frames in a row after which the map is given up and the path initialises anew.
+    pub reinit_after_lost: usize,
+    pub seed: u64,
+}
+
+impl Default for MonoParams {
+    fn default() -> Self {
+        Self {
+            features: FeatureParams {
+                max_features: 800,
+                ..FeatureParams::default()
+            },
+            klt: KltParams::default(),
+            init: InitParams {
+                parallax_rank: Some(50),
+                epipolar_max_ratio: Some(0.40),
+                ..InitParams::default()
+            },
+            pnp: PnpParams::default(),
+            limits: PointLimits::default(),
+            bundle: BundleParams::default(),
+            focal_px: 500.0,
+            sigma_px: 1.0,
+            cull_px: 4.0,
+            window: 8,
+            keyframe_ratio: 0.8,
+            min_tracks: 250,
+            max_keyframe_gap: 10,
+            min_init_tracks: 80,
+            max_init_frames: 30,
+            min_inliers: 15,
+            reinit_after_lost: 15,
+            seed: 1,
+        }
+    }
+}
+
+/// Where the path stands.
+#[derive(Debug, Clone)]
+enum State {
+    /// No map and no reference yet.
+    Empty,
+    /// No map: waiting for a second view of the reference (its index in the frames, time, and
+    /// the tracks' normalised points there by id).
+    Initialising {
+        reference_t_ns: i64,
+        reference_frame: usize,
+        at_reference: Vec<(u64, Vector2<f64>)>,
+    },
+    /// A map to track against.
+    Tracking,
+}
+
+/// The running monocular odometry.
+pub struct MonoOdometry {
+    params: MonoParams,
+    camera: Camera,
+    body_from_cam: Isometry3<f64>,
+    inertial: Option<InertialAid>,
+    state: State,
+    pub map: MonoMap,
+    tracks: Vec<FeatureTrack>,
+    previous: Option<Pyramid>,
+    /// The last two poses (`cam_from_world`) with their times, for the constant velocity.
+    last: Option<(i64, Isometry3<f64>)>,
+    before_last: Option<(i64, Isometry3<f64>)>,
+    /// Inliers at the last keyframe, and frames since it.
+    keyframe_inliers: usize,
+    frames_since_keyframe: usize,
+    lost_in_a_row: usize,
+    last_bias_commit_ns: Option<i64>,
+    next_id: u64,
+    frame_index: usize,
+    rng: ChaCha8Rng,
+    /// Why the last initialisation attempt failed (while there is no map).
+    pub last_init_failure: Option<String>,
+    /// The first frame (index) with a pose from a map, and how many maps were started.
+    pub initialization_frame: Option<usize>,
+    pub maps_started: usize,
+    pub keyframes: usize,
+    pub stage_ms: StageMs,
+    pub statuses: Vec<FrameStatus>,
+    /// `world_from_body` of every frame with a pose (from the first initialisation on).
+    pub body_poses: Vec<StampedPose>,
+}
+
+impl MonoOdometry {
+    /// Set up for `camera` (mounted at `body_from_cam`).
+    pub fn new(camera: Camera, body_from_cam: Isometry3<f64>, mut params: MonoParams) -> Self {
+        params.focal_px = 0.5 * (camera.fx + camera.fy);
+        let f = params.focal_px;
+        params.init.sigma = params.sigma_px / f;
+        params.pnp.threshold = 5.991f64.sqrt() * params.sigma_px / f;
+        params.pnp.lm.huber = Some(5.991f64.sqrt() * params.sigma_px / f);
+        params.limits.max_reprojection_error = 2.0 * 5.991f64.sqrt() * params.sigma_px / f;
+        params.pnp.min_inliers = params.min_inliers;
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(params.seed),
+            params,
+            camera,
+            body_from_cam,
+            inertial: None,
+            state: State::Empty,
+            map: MonoMap::default(),
+            tracks: Vec::new(),
+            previous: None,
+            last: None,
+            before_last: None,
+            keyframe_inliers: 0,
+            frames_since_keyframe: 0,
+            lost_in_a_row: 0,
+            last_bias_commit_ns: None,
+            next_id: 0,
+            frame_index: 0,
+            last_init_failure: None,
+            initialization_frame: None,
+            maps_started: 0,
+            keyframes: 0,
+            stage_ms: StageMs::default(),
+            statuses: Vec::new(),
+            body_poses: Vec::new(),
+        }
+    }
+
+    /// Aid the odometry with a gyro (the rotation prediction and its bias).
+    #[must_use]
+    pub fn with_inertial(mut self, aid: InertialAid) -> Self {
+        self.inertial = Some(aid);
+        self
+    }
+
+    /// The gyro bias estimate (rad/s, IMU frame), when a gyro aids the odometry.
+    pub fn gyro_bias_rad_s(&self) -> Option<nalgebra::Vector3<f64>> {
+        self.inertial
+            .as_ref()
+            .and_then(InertialAid::gyro_bias_rad_s)
+    }
+
+    /// Process one gray frame.
+    pub fn push(&mut self, t_ns: i64, image: &GrayImage) -> FrameStatus {
+        let t0 = std::time::Instant::now();
+        let pyramid = Pyramid::new(image, self.params.klt.levels);
+        let rotation = self.predicted_rotation(t_ns);
+        self.follow_tracks(&pyramid, rotation.as_ref());
+        let t1 = std::time::Instant::now();
+        let mut status = FrameStatus {
+            t_ns,
+            tracks: self.tracks.len(),
+            correspondences: 0,
+            inliers: 0,
+            lost: false,
+            source: PoseSource::Vision,
+            keyframe: false,
+        };
+        if matches!(self.state, State::Tracking) {
+            self.track_frame(t_ns, &pyramid, rotation, &mut status);
+        } else {
+            self.initialise(t_ns, &pyramid, &mut status);
+        }
+        self.previous = Some(pyramid);
+        self.frame_index += 1;
+        let t2 = std::time::Instant::now();
+        self.stage_ms.tracks += (t1 - t0).as_secs_f64() * 1e3;
+        self.stage_ms.motion += (t2 - t1).as_secs_f64() * 1e3;
+        self.statuses.push(status);
+        status
+    }
+
+    /// The rotation `cam_cur_from_cam_prev` from the gyro between the last pose and `t_ns`.
+    fn predicted_rotation(&self, t_ns: i64) -> Option<UnitQuaternion<f64>> {
+        let (t_prev, _) = self.last?;
+        let r = self.inertial.as_ref()?.body_rotation(t_prev, t_ns).ok()?;
+        let q = self.body_from_cam.rotation;
+        Some((q.inverse() * r.body0_from_body1 * q).inverse())
+    }
+
+    /// Follow every track into `next` (KLT from the previous frame, the guess moved by
+    /// `rotation` when there is one) and undistort where each landed; tracks lost or leaving
+    /// the camera's model are dropped.
+    fn follow_tracks(&mut self, next: &Pyramid, rotation: Option<&UnitQuaternion<f64>>) {
+        let Some(prev) = &self.previous else {
+            return;
+        };
+        let points: Vec<(u64, Vector2<f64>)> =
+            self.tracks.iter().map(|t| (t.id, t.pixel)).collect();
+        let guesses: Option<Vec<Vector2<f64>>> = rotation.map(|r| {
+            self.tracks
+                .iter()
+                .map(|t| {
+                    let ray = nalgebra::Vector3::new(t.normalized.x, t.normalized.y, 1.0);
+                    self.camera
+                        .project(&(r * ray))
+                        .map_or(Vector2::zeros(), |p| p - t.pixel)
+                })
+                .collect()
+        });
+        let found = track(prev, next, &points, guesses.as_deref(), &self.params.klt);
+        let mut by_id: std::collections::HashMap<u64, Vector2<f64>> =
+            found.iter().map(|t| (t.id, t.to)).collect();
+        let camera = &self.camera;
+        self.tracks.retain_mut(|t| {
+            let Some(to) = by_id.remove(&t.id) else {
+                return false;
+            };
+            let Ok(ray) = camera.unproject(&to) else {
+                return false;
+            };
+            t.pixel = to;
+            t.normalized = Vector2::new(ray.x, ray.y);
+            true
+        });
+    }
+
+    /// New corners away from the live tracks, born at keyframe `birth` (`None`: before a map).
+    fn detect(&mut self, pyramid: &Pyramid, birth: Option<usize>) {
+        let avoid: Vec<Vector2<f64>> = self.tracks.iter().map(|t| t.pixel).collect();
+        let wanted = self
+            .params
+            .features
+            .max_features
+            .saturating_sub(self.tracks.len());
+        if wanted == 0 {
+            return;
+        }
+        let params = FeatureParams {
+            max_features: wanted,
+            ..self.params.features
+        };
+        for f in good_features(pyramid.base(), &params, &avoid) {
+            let Ok(ray) = self.camera.unproject(&f.pixel) else {
+                continue;
+            };
+            let normalized = Vector2::new(ray.x, ray.y);
+            self.next_id += 1;
+            self.tracks.push(FeatureTrack {
+                id: self.next_id,
+                pixel: f.pixel,
+                normalized,
+                birth: birth.map(|k| (k, normalized)),
+                point: None,
+            });
+        }
+    }
+
+    /// Before a map: make this frame the reference, or try to initialise against it.
+    fn initialise(&mut self, t_ns: i64, pyramid: &Pyramid, status: &mut FrameStatus) {
+        status.lost = true;
+        status.source = PoseSource::Uninitialised;
+        let restart = match &self.state {
+            State::Initialising {
+                reference_frame,
+                at_reference,
+                ..
+            } => {
+                let alive = self
+                    .tracks
+                    .iter()
+                    .filter(|t| at_reference.binary_search_by_key(&t.id, |a| a.0).is_ok())
+                    .count();
+                alive < self.params.min_init_tracks
+                    || self.frame_index - reference_frame > self.params.max_init_frames
+            }
+            State::Empty | State::Tracking => true,
+        };
+        if restart {
+            self.start_reference(t_ns, pyramid);
+            return;
+        }
+        let State::Initialising {
+            reference_t_ns,
+            at_reference,
+            ..
+        } = &self.state
+        else {
+            return;
+        };
+        let reference_t_ns = *reference_t_ns;
+        let (ids, pairs): (Vec<u64>, Vec<Correspondence>) = self
+            .tracks
+            .iter()
+            .filter_map(|t| {
+                let i = at_reference.binary_search_by_key(&t.id, |a| a.0).ok()?;
+                Some((t.id, (at_reference[i].1, t.normalized)))
+            })
+            .unzip();
+        status.correspondences = pairs.len();
+        let init = match initialize(&pairs, &self.params.init, &mut self.rng) {
+            Ok(init) => init,
+            Err(e) => {
+                let mut moved: Vec<f64> = pairs.iter().map(|(a, b)| (b - a).norm()).collect();
+                moved.sort_by(f64::total_cmp);
+                let median_px = moved
+                    .get(moved.len() / 2)
+                    .map_or(0.0, |m| m * self.params.focal_px);
+                self.last_init_failure = Some(format!(
+                    "the tracks moved a median {median_px:.1} px from the reference (frame {}); last attempt: {e}",
+                    self.frame_index
+                ));
+                return;
+            }
+        };
+        // The map: the reference at the origin, this frame at the two views' pose.
+        let map = MonoMap::default();
+        self.map = map;
+        let k0 = self.map.add_keyframe(reference_t_ns, Isometry3::identity());
+        let k1 = self.map.add_keyframe(t_ns, init.cam2_from_cam1);
+        let mut id_to_point = std::collections::HashMap::new();
+        for p in &init.points {
+            let (a, b) = pairs[p.index];
+            let index = self.map.add_point(p.p_in_cam1, vec![(k0, a), (k1, b)]);
+            id_to_point.insert(ids[p.index], index);
+        }
+        for t in &mut self.tracks {
+            t.point = id_to_point.get(&t.id).copied();
+            t.birth = None;
+        }
+        // Tracks of the reference that did not make a point are born at this keyframe.
+        for t in self.tracks.iter_mut().filter(|t| t.point.is_none()) {
+            t.birth = Some((k1, t.normalized));
+        }
+        self.state = State::Tracking;
+        self.maps_started += 1;
+        self.keyframes += 2;
+        self.initialization_frame.get_or_insert(self.frame_index);
+        self.keyframe_inliers = init.points.len();
+        self.frames_since_keyframe = 0;
+        self.lost_in_a_row = 0;
+        status.lost = false;
+        status.source = PoseSource::Vision;
+        status.inliers = init.points.len();
+        status.keyframe = true;
+        self.before_last = None;
+        self.last = None;
+        // The reference's pose, unless an earlier map already gave its frame one (a restart).
+        if self
+            .body_poses
+            .last()
+            .is_none_or(|p| p.t_ns < reference_t_ns)
+        {
+            self.record_pose(reference_t_ns, Isometry3::identity());
+        }
+        self.record_pose(t_ns, init.cam2_from_cam1);
+        self.detect(pyramid, Some(k1));
+    }
+
+    /// This frame becomes the initialisation's reference: fresh corners, no map.
+    fn start_reference(&mut self, t_ns: i64, pyramid: &Pyramid) {
+        self.tracks.clear();
+        self.map = MonoMap::default();
+        self.detect(pyramid, None);
+        let mut at_reference: Vec<(u64, Vector2<f64>)> =
+            self.tracks.iter().map(|t| (t.id, t.normalized)).collect();
+        at_reference.sort_by_key(|a| a.0);
+        self.state = State::Initialising {
+            reference_t_ns: t_ns,
+            reference_frame: self.frame_index,
+            at_reference,
+        };
+    }
+
+    /// The predicted `cam_from_world`: constant velocity in SE(3) from the last two poses, the
+    /// rotation from the gyro where there is one.
+    fn predicted_pose(&self, t_ns: i64, rotation: Option<UnitQuaternion<f64>>) -> Isometry3<f64> {
+        let Some((t1, last)) = self.last else {
+            return Isometry3::identity();
+        };
+        let mut step = match self.before_last {
+            Some((t0, before)) if t1 > t0 => {
+                // The motion per nanosecond, scaled to this frame's interval.
+                let delta = last * before.inverse();
+                let s = (t_ns - t1) as f64 / (t1 - t0) as f64;
+                crate::geometry::se3::exp(&(crate::geometry::se3::log(&delta) * s))
+            }
+            _ => Isometry3::identity(),
+        };
+        if let Some(r) = rotation {
+            step.rotation = r;
+        }
+        step * last
+    }
+
+    /// Record a frame's pose (`cam_from_world`) in the trajectory and the motion model.
+    fn record_pose(&mut self, t_ns: i64, cam_from_world: Isometry3<f64>) {
+        self.before_last = self.last;
+        self.last = Some((t_ns, cam_from_world));
+        self.body_poses.push(StampedPose {
+            t_ns,
+            world_from_frame: cam_from_world.inverse() * self.body_from_cam.inverse(),
+        });
+    }
+
+    /// With a map: PnP against it, a keyframe when due, or the prediction when lost.
+    fn track_frame(
+        &mut self,
+        t_ns: i64,
+        pyramid: &Pyramid,
+        rotation: Option<UnitQuaternion<f64>>,
+        status: &mut FrameStatus,
+    ) {
+        let predicted = self.predicted_pose(t_ns, rotation);
+        let with_point: Vec<(usize, PnpCorrespondence)> = self
+            .tracks
+            .iter()
+            .enumerate()
+            .filter_map(|(i, t)| {
+                let p = &self.map.points[t.point?];
+                (!p.bad).then_some((
+                    i,
+                    PnpCorrespondence {
+                        p_in_world: p.p_in_world,
+                        observed: t.normalized,
+                    },
+                ))
+            })
+            .collect();
+        status.correspondences = with_point.len();
+        let correspondences: Vec<PnpCorrespondence> = with_point.iter().map(|(_, c)| *c).collect();
+        let fit = ransac_pnp(&correspondences, &self.params.pnp, &mut self.rng)
+            .ok()
+            .filter(|f| f.inlier_count >= self.params.min_inliers);
+        let Some(fit) = fit else {
+            status.lost = true;
+            status.source = if rotation.is_some() {
+                PoseSource::Inertial
+            } else {
+                PoseSource::ConstantVelocity
+            };
+            self.lost_in_a_row += 1;
+            self.record_pose(t_ns, predicted);
+            if self.lost_in_a_row >= self.params.reinit_after_lost {
+                self.start_reference(t_ns, pyramid);
+            }
+            return;
+        };
+        self.lost_in_a_row = 0;
+        status.inliers = fit.inlier_count;
+        // Tracks whose point is an outlier have slipped (or the point is wrong): dropped.
+        let mut drop = vec![false; self.tracks.len()];
+        for ((i, _), inlier) in with_point.iter().zip(&fit.inliers) {
+            drop[*i] = !inlier;
+        }
+        let mut k = 0;
+        self.tracks.retain(|_| {
+            k += 1;
+            !drop[k - 1]
+        });
+        let pose = fit.cam_from_world;
+        self.frames_since_keyframe += 1;
+        let due = (fit.inlier_count as f64)
+            < self.params.keyframe_ratio * self.keyframe_inliers as f64
+            || self.tracks.len() < self.params.min_tracks
+            || self.frames_since_keyframe >= self.params.max_keyframe_gap;
+        if !due {
+            self.record_pose(t_ns, pose);
+            return;
+        }
+        let pose = self.take_keyframe(t_ns, pose, pyramid);
+        status.keyframe = true;
+        self.keyframe_inliers = fit.inlier_count;
+        self.record_pose(t_ns, pose);
+    }
+
+    /// Make this frame (at `cam_from_world`) a keyframe (module docs, step 4); its pose after
+    /// the local bundle adjustment.
+    fn take_keyframe(
+        &mut self,
+        t_ns: i64,
+        cam_from_world: Isometry3<f64>,
+        pyramid: &Pyramid,
+    ) -> Isometry3<f64> {
+        let kf = self.map.add_keyframe(t_ns, cam_from_world);
+        self.map.extend(kf, &mut self.tracks, &self.params);
+        self.map.local_bundle_adjustment(&self.params);
+        for t in &mut self.tracks {
+            if t.point.is_some_and(|p| self.map.points[p].bad) {
+                t.point = None;
+                t.birth = Some((kf, t.normalized));
+            }
+        }
+        self.keyframes += 1;
+        self.frames_since_keyframe = 0;
+        let pose = self.map.keyframes[kf].cam_from_world;
+        self.teach_bias(kf);
+        self.detect(pyramid, Some(kf));
+        pose
+    }
+
+    /// The vision rotation from the previous keyframe to keyframe `kf` teaches the gyro bias;
+    /// the measurement of the interval before is committed.
+    fn teach_bias(&mut self, kf: usize) {
+        let Some(aid) = self.inertial.as_mut().filter(|a| a.has_gyro()) else {
+            return;
+        };
+        if kf == 0 {
+            return;
+        }
+        let (a, b) = (self.map.keyframes[kf - 1], self.map.keyframes[kf]);
+        let q = self.body_from_cam.rotation;
+        // body_a_from_body_b = body_from_cam cam_a_from_cam_b cam_from_body.
+        let cam_a_from_cam_b = a.cam_from_world.rotation * b.cam_from_world.rotation.inverse();
+        let body = q * cam_a_from_cam_b * q.inverse();
+        let elapsed = self
+            .last_bias_commit_ns
+            .map_or(0.0, |t| (a.t_ns - t) as f64 * 1e-9);
+        aid.commit_bias(elapsed);
+        self.last_bias_commit_ns = Some(a.t_ns);
+        aid.observe_vision(a.t_ns, b.t_ns, &body);
+    }
+
+    /// Live map points.
+    pub fn map_points(&self) -> usize {
+        self.map.live_points()
+    }
+
+    /// The live map points in the world (for `cloud.ply`).
+    pub fn points_in_world(&self) -> Vec<nalgebra::Vector3<f64>> {
+        self.map
+            .points
+            .iter()
+            .filter(|p| !p.bad)
+            .map(|p| p.p_in_world)
+            .collect()
+    }
+}

@@ -1,0 +1,111 @@
+//! `reefmap compare`: the monocular runs (one per method) and the stereo run side by side, each
+//! in its own folder, with the table, the JSON and the plot; a run that fails is a row that says
+//! so, not a failed command.
+
+mod common;
+use common::{reefmap, simulate};
+
+#[test]
+fn compare_writes_one_row_per_run_and_the_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    simulate(&dive, &["--seconds", "3", "--fps", "15", "--seed", "3"]);
+    let out = dir.path().join("cmp");
+    let o = reefmap(&[
+        "compare",
+        dive.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--methods",
+        "none,clahe",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let runs = c["runs"].as_array().unwrap();
+    let rows: Vec<(String, String, String)> = runs
+        .iter()
+        .map(|r| {
+            (
+                r["mode"].as_str().unwrap().to_string(),
+                r["method"].as_str().unwrap().to_string(),
+                r["align"].as_str().unwrap_or("-").to_string(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        rows,
+        [
+            ("mono".into(), "none".into(), "sim3".into()),
+            ("mono".into(), "clahe".into(), "sim3".into()),
+            ("trinocular".into(), "none".into(), "se3".into()),
+        ]
+    );
+    for r in runs {
+        assert!(r["ate_percent_of_path"].as_f64().unwrap() < 1.5, "{r}");
+        assert_eq!(r["tracking_lost_frames"], 0, "{r}");
+        for key in [
+            "scale",
+            "initialization_frame",
+            "keyframes",
+            "map_points",
+            "mean_matches",
+            "fps",
+        ] {
+            assert!(!r[key].is_null(), "{key} in {r}");
+        }
+    }
+    for f in [
+        "mono-none/trajectory.tum",
+        "mono-clahe/summary.json",
+        "stereo/cloud.ply",
+    ] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
+    assert_eq!(
+        md.lines()
+            .filter(|l| l.starts_with("| mono") || l.starts_with("| trinocular"))
+            .count(),
+        3
+    );
+    let svg = std::fs::read_to_string(out.join("trajectories.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("ground truth") && svg.contains("mono clahe"));
+    let on_disk: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("compare.json")).unwrap()).unwrap();
+    assert_eq!(on_disk, c);
+}
+
+#[test]
+fn a_failed_run_is_a_row_not_a_failed_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    simulate(&dive, &["--seconds", "1", "--fps", "10", "--seed", "3"]);
+    let out = dir.path().join("cmp");
+    // The rig has no camera 7: the monocular run fails, the stereo run does not.
+    let o = reefmap(&[
+        "compare",
+        dive.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--methods",
+        "none",
+        "--camera",
+        "7",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let runs = c["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    assert!(
+        runs[0]["note"]
+            .as_str()
+            .unwrap()
+            .starts_with("failed: --camera 7"),
+        "{}",
+        runs[0]
+    );
+    assert!(runs[0]["ate_rmse_m"].is_null());
+    assert!(runs[1]["ate_rmse_m"].as_f64().is_some(), "{}", runs[1]);
+}
