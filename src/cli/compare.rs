@@ -43,10 +43,7 @@ pub struct Args {
 impl Args {
     pub fn run(&self) -> anyhow::Result<()> {
         let methods = if self.methods.is_empty() {
-            Method::ALL
-                .into_iter()
-                .filter(|m| !matches!(m, Method::HazeLines | Method::HazeLinesUw))
-                .collect()
+            Method::per_frame()
         } else {
             self.methods.clone()
         };

@@ -299,10 +299,7 @@ impl Args {
     fn study(&self) -> anyhow::Result<()> {
         use crate::eval::matching::{StudyError, StudyParams, matching_study};
         let methods: Vec<Method> = if self.methods.is_empty() {
-            Method::ALL
-                .into_iter()
-                .filter(|m| !matches!(m, Method::HazeLines | Method::HazeLinesUw))
-                .collect()
+            Method::per_frame()
         } else {
             self.methods.clone()
         };

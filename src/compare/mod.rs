@@ -132,7 +132,7 @@ struct Planned {
     config: JobConfig,
 }
 
-fn plan(config: &CompareConfig) -> Vec<Planned> {
+fn plan(config: &CompareConfig, cameras: usize) -> Vec<Planned> {
     let base = |dir: &str| JobConfig {
         calib: config.calib.clone(),
         gt: config.gt.clone(),
@@ -156,7 +156,8 @@ fn plan(config: &CompareConfig) -> Vec<Planned> {
             }
         })
         .collect();
-    if config.stereo {
+    // A one-camera recording has no stereo run (its default mode would be mono again).
+    if config.stereo && cameras >= 2 {
         runs.push(Planned {
             config: base("stereo"),
             dir: "stereo".into(),
@@ -200,9 +201,12 @@ fn run_all(runs: &[Planned], parallel: usize) -> Vec<Row> {
 /// Run the comparison and write `compare.json`, `compare.md` and `trajectories.svg`.
 ///
 /// # Errors
-/// An output folder that cannot be written, or no run planned. Failed runs are rows.
+/// An unreadable recording, an output folder that cannot be written, or no run planned (bad
+/// input). Failed runs are rows.
 pub fn run(config: &CompareConfig) -> anyhow::Result<Comparison> {
-    let runs = plan(config);
+    let recording = crate::io::euroc::read_euroc(&config.input, &Default::default())
+        .map_err(|e| crate::error::bad_input(&e.path, &e.kind))?;
+    let runs = plan(config, recording.cameras.len());
     if runs.is_empty() {
         return Err(crate::error::bad_argument(
             "nothing to compare: give --methods or keep the stereo run",
@@ -220,7 +224,7 @@ pub fn run(config: &CompareConfig) -> anyhow::Result<Comparison> {
         &config.out.join("compare.md"),
         markdown(&comparison).as_bytes(),
     )?;
-    if let Some(truth) = truth(config) {
+    if let Some(truth) = truth(config, recording) {
         let tracks = aligned_tracks(&config.out, &comparison.runs, &truth);
         let svg = plot::trajectories_svg(&truth, &tracks)?;
         crate::io::atomic::write_bytes_atomic(
@@ -232,21 +236,14 @@ pub fn run(config: &CompareConfig) -> anyhow::Result<Comparison> {
 }
 
 /// The ground truth the runs were scored against (`--gt`, or the recording's own).
-fn truth(config: &CompareConfig) -> Option<Vec<StampedPose>> {
+fn truth(
+    config: &CompareConfig,
+    recording: crate::io::euroc::EurocRecording,
+) -> Option<Vec<StampedPose>> {
     if let Some(gt) = &config.gt {
         return read_tum(gt).ok();
     }
-    let rec = crate::io::euroc::read_euroc(&config.input, &Default::default()).ok()?;
-    let gt = rec.ground_truth?;
-    Some(
-        gt.states
-            .iter()
-            .map(|s| StampedPose {
-                t_ns: s.t_ns,
-                world_from_frame: s.world_from_body,
-            })
-            .collect(),
-    )
+    crate::job::inputs::recorded_truth(&recording)
 }
 
 /// Each scored run's positions carried into the truth's frame by its alignment.

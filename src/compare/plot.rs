@@ -7,8 +7,8 @@ use plotters::prelude::*;
 
 use crate::io::tum::StampedPose;
 
-/// Line colours of the runs (the truth is black).
-const PALETTE: [RGBColor; 10] = [
+/// Line colours of the runs (the truth is black): sixteen distinct ones, one per method.
+const PALETTE: [RGBColor; 16] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -19,7 +19,16 @@ const PALETTE: [RGBColor; 10] = [
     RGBColor(127, 127, 127),
     RGBColor(188, 189, 34),
     RGBColor(23, 190, 207),
+    RGBColor(0, 0, 128),
+    RGBColor(128, 0, 0),
+    RGBColor(0, 128, 128),
+    RGBColor(255, 215, 0),
+    RGBColor(128, 128, 0),
+    RGBColor(255, 0, 255),
 ];
+
+/// Legend entries per row, below the panels.
+const LEGEND_COLUMNS: usize = 5;
 
 /// The range of `values` with a margin of 5 % (at least 1 cm).
 fn range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
@@ -53,9 +62,12 @@ pub fn trajectories_svg(
     );
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (1400, 640)).into_drawing_area();
+        let legend_rows = (runs.len() + 1).div_ceil(LEGEND_COLUMNS) as u32;
+        let legend_h = 16 + 22 * legend_rows;
+        let root = SVGBackend::with_string(&mut svg, (1400, 600 + legend_h)).into_drawing_area();
         root.fill(&WHITE).map_err(draw_error)?;
-        let panels = root.split_evenly((1, 2));
+        let (plots, legend) = root.split_vertically(600);
+        let panels = plots.split_evenly((1, 2));
         let views: [(&str, &str, usize, std::ops::Range<f64>); 2] = [
             ("top view (x, y)", "y (m)", 1, yr),
             ("side view (x, z)", "z (m)", 2, zr),
@@ -80,29 +92,38 @@ pub fn trajectories_svg(
                     truth_xyz.iter().map(line),
                     BLACK.stroke_width(3),
                 ))
-                .map_err(draw_error)?
-                .label("ground truth")
-                .legend(|(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(3))
-                });
-            for (i, (label, positions)) in runs.iter().enumerate() {
+                .map_err(draw_error)?;
+            for (i, (_, positions)) in runs.iter().enumerate() {
                 let colour = PALETTE[i % PALETTE.len()];
                 chart
                     .draw_series(LineSeries::new(
                         positions.iter().map(line),
                         colour.stroke_width(1),
                     ))
-                    .map_err(draw_error)?
-                    .label(label.as_str())
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-                    });
+                    .map_err(draw_error)?;
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
+        }
+        // The legend below both panels, row by row.
+        let entries = std::iter::once(("ground truth", BLACK, 3)).chain(
+            runs.iter()
+                .enumerate()
+                .map(|(i, (label, _))| (label.as_str(), PALETTE[i % PALETTE.len()], 2)),
+        );
+        for (k, (label, colour, width)) in entries.enumerate() {
+            let x = 80 + 260 * (k % LEGEND_COLUMNS) as i32;
+            let y = 12 + 22 * (k / LEGEND_COLUMNS) as i32;
+            legend
+                .draw(&PathElement::new(
+                    vec![(x, y), (x + 30, y)],
+                    colour.stroke_width(width),
+                ))
+                .map_err(draw_error)?;
+            legend
+                .draw(&Text::new(
+                    label.to_string(),
+                    (x + 38, y - 7),
+                    ("sans-serif", 14),
+                ))
                 .map_err(draw_error)?;
         }
         root.present().map_err(draw_error)?;

@@ -75,6 +75,15 @@ impl Method {
         Method::HazeLinesUw,
     ];
 
+    /// Every method fast enough to run on every frame of a dive: all but the haze lines
+    /// (seconds a frame); the default of the matching study and of `compare`.
+    pub fn per_frame() -> Vec<Method> {
+        Self::ALL
+            .into_iter()
+            .filter(|m| !matches!(m, Method::HazeLines | Method::HazeLinesUw))
+            .collect()
+    }
+
     /// The command-line name.
     pub fn name(self) -> &'static str {
         match self {

@@ -71,15 +71,7 @@ pub fn read(config: &JobConfig) -> anyhow::Result<Inputs> {
     };
     let truth: Option<Vec<StampedPose>> = match (&config.gt, &recording.ground_truth) {
         (Some(path), _) => Some(read_tum(path).map_err(|e| bad_input(path, e))?),
-        (None, Some(gt)) => Some(
-            gt.states
-                .iter()
-                .map(|s| StampedPose {
-                    t_ns: s.t_ns,
-                    world_from_frame: s.world_from_body,
-                })
-                .collect(),
-        ),
+        (None, Some(_)) => recorded_truth(&recording),
         (None, None) => None,
     };
     let frames = recording.synchronised(crate::io::euroc::DEFAULT_SYNC_TOLERANCE_NS);
@@ -111,6 +103,20 @@ pub fn read(config: &JobConfig) -> anyhow::Result<Inputs> {
         aid,
         start,
     })
+}
+
+/// The recording's own ground truth (`state_groundtruth_estimate0`) as body poses.
+pub fn recorded_truth(rec: &EurocRecording) -> Option<Vec<StampedPose>> {
+    let gt = rec.ground_truth.as_ref()?;
+    Some(
+        gt.states
+            .iter()
+            .map(|s| StampedPose {
+                t_ns: s.t_ns,
+                world_from_frame: s.world_from_body,
+            })
+            .collect(),
+    )
 }
 
 /// The inertial aid from the recording's `imu0` (gyro + accelerometer) or else `orient0`, with

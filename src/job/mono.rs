@@ -106,11 +106,7 @@ fn track(
     method: crate::enhance::Method,
     observer: &dyn Observer,
 ) -> anyhow::Result<f64> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .thread_name(|_| "enhance".into())
-        .build()
-        .map_err(|e| anyhow::anyhow!("the enhancement's thread: {e}"))?;
+    let pool = stages::enhance_pool()?;
     std::thread::scope(|scope| -> anyhow::Result<f64> {
         let (image_tx, image_rx) = std::sync::mpsc::sync_channel::<stages::Loaded>(2);
         let (frames, cameras) = (&inputs.frames, &inputs.cameras);

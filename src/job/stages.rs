@@ -55,11 +55,7 @@ pub(super) fn run(
     // otherwise queue behind the front end's work in the global pool, and the loader would wait
     // for them instead of overlapping them (same result either way: every method equals its
     // serial run).
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .thread_name(|_| "enhance".into())
-        .build()
-        .map_err(|e| anyhow::anyhow!("the enhancement's thread: {e}"))?;
+    let pool = enhance_pool()?;
     std::thread::scope(|scope| -> anyhow::Result<Ran> {
         let (frame_tx, frame_rx) = sync_channel(2);
         let (map_tx, map_rx) = sync_channel::<FramePoints>(2);
@@ -97,6 +93,15 @@ pub(super) fn run(
             enhance_ms,
         })
     })
+}
+
+/// The enhancement's own one-thread pool (see [`run`]).
+pub(super) fn enhance_pool() -> anyhow::Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .thread_name(|_| "enhance".into())
+        .build()
+        .map_err(|e| anyhow::anyhow!("the enhancement's thread: {e}"))
 }
 
 /// The loader: each frame's images decoded, enhanced with `method` on `pool`, turned gray, and

@@ -328,17 +328,10 @@ mod tests {
         }
     }
 
-    #[test]
-    fn spin_start_derivatives_match_finite_differences_and_it_turns_on_the_spot() {
-        let params = MotionParams {
-            spin_start_s: 2.5,
-            ..MotionParams::default()
-        };
-        let mount = UnitQuaternion::from_euler_angles(0.3, -1.2, 2.0);
-        let m = DiverMotion::random(params, mount, &mut ChaCha8Rng::seed_from_u64(4));
+    /// Velocity, acceleration and body rate equal central differences of the states at `times`.
+    fn assert_exact_derivatives(m: &DiverMotion, times: impl Iterator<Item = f64>) {
         let h = 1e-4;
-        for k in 0..=200 {
-            let t = 0.01 + k as f64 * 0.0213;
+        for t in times {
             let s = m.state(t);
             let (a, b) = (m.state(t - h), m.state(t + h));
             let v_fd = (b.world_from_body.translation.vector
@@ -354,6 +347,17 @@ mod tests {
                 "t = {t}"
             );
         }
+    }
+
+    #[test]
+    fn spin_start_derivatives_match_finite_differences_and_it_turns_on_the_spot() {
+        let params = MotionParams {
+            spin_start_s: 2.5,
+            ..MotionParams::default()
+        };
+        let mount = UnitQuaternion::from_euler_angles(0.3, -1.2, 2.0);
+        let m = DiverMotion::random(params, mount, &mut ChaCha8Rng::seed_from_u64(4));
+        assert_exact_derivatives(&m, (0..=200).map(|k| 0.01 + k as f64 * 0.0213));
         // Before the ramp the diver holds the place (only the sway and bob move it); after, it
         // swims at the transect's speed, heading as without the spin.
         let forward = |t: f64| forward_ramp(t, 2.5);
@@ -386,24 +390,7 @@ mod tests {
             &mut ChaCha8Rng::seed_from_u64(4),
         );
         let m = base.clone().with_jolts(vec![Jolt::at(2.0), Jolt::at(2.7)]);
-        let h = 1e-4;
-        for k in 0..=120 {
-            let t = 1.3 + k as f64 * 0.0177;
-            let s = m.state(t);
-            let (a, b) = (m.state(t - h), m.state(t + h));
-            let v_fd = (b.world_from_body.translation.vector
-                - a.world_from_body.translation.vector)
-                / (2.0 * h);
-            assert!((v_fd - s.velocity_in_world_m_s).norm() < 1e-6, "t = {t}");
-            let acc_fd = (b.velocity_in_world_m_s - a.velocity_in_world_m_s) / (2.0 * h);
-            assert!((acc_fd - s.accel_in_world_m_s2).norm() < 1e-5, "t = {t}");
-            let rel = a.world_from_body.rotation.inverse() * b.world_from_body.rotation;
-            let w_fd = rel.scaled_axis() / (2.0 * h);
-            assert!(
-                (w_fd - s.angular_rate_in_body_rad_s).norm() < 1e-6,
-                "t = {t}"
-            );
-        }
+        assert_exact_derivatives(&m, (0..=120).map(|k| 1.3 + k as f64 * 0.0177));
         // The bump peaks at its centre and vanishes outside its duration.
         let jolt = Jolt::at(2.0);
         assert_eq!(jolt.bump(2.0)[0], 1.0);
