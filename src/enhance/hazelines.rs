@@ -594,7 +594,7 @@ impl Multigrid {
 }
 
 /// Solves `(W + L) t = W target` on a `w`-wide grid: `W = diag(weight)`, `L` the 4-neighbour
-/// Laplacian with the right / down edge weights `ex`, `ey` (see [`edge_weights`]), by
+/// Laplacian with the right / down edge weights `ex`, `ey` (see `edge_weights`), by
 /// conjugate gradients from `target`, preconditioned by one V-cycle of an aggregation
 /// multigrid (2x2 aggregates whose Galerkin operators keep the form `W + L`, two damped
 /// Jacobi sweeps, omega 2/3, before and after each coarse correction, dense Cholesky on at

@@ -260,7 +260,7 @@ fn lab_row_avx2(linear: [&[f32]; 3], lab: [&mut [u8]; 3]) {
 }
 
 /// The RGB image of three 8-bit Lab planes (OpenCV's encoding), rows in parallel: per row the
-/// levels in one vectorised loop ([`encode_fast`]; AVX2 as in [`to_lab8`]), then interleaved.
+/// levels in one vectorised loop (`encode_fast`; AVX2 as in [`to_lab8`]), then interleaved.
 pub fn from_lab8(w: u32, h: u32, planes: &[Vec<u8>; 3]) -> RgbImage {
     let (wu, n) = ((w as usize).max(1), w as usize * h as usize);
     let mut out = vec![0u8; 3 * n];

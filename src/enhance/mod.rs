@@ -7,14 +7,14 @@
 //!
 //! - [`balance`]: gray-world, white-patch, percentile white-patch balance and the hue /
 //!   channel-gain correction;
-//! - [`clahe`]: contrast-limited adaptive histogram equalisation as OpenCV's
+//! - [`clahe`](mod@clahe): contrast-limited adaptive histogram equalisation as OpenCV's
 //!   `createCLAHE(clipLimit, tileGridSize)->apply` computes it, on L of Lab for colour;
 //! - [`dcp`]: dark channel prior dehazing with guided filtering, and its underwater variant;
 //! - [`hazelines`]: haze-lines (non-local) dehazing, a weighted-least-squares transmission,
 //!   and its underwater variant choosing among Jerlov water types;
 //! - [`histeq`]: histogram equalisation per RGB channel, on V of HSV and on Y of YCbCr;
 //! - [`lab`]: sRGB to CIE Lab and back (OpenCV's 8-bit encoding);
-//! - [`median`]: the square median (`medianBlur`) and the adaptive median filter;
+//! - [`median`](mod@median): the square median (`medianBlur`) and the adaptive median filter;
 //! - [`sediment`]: the near-bottom sediment pipeline (`iamf`): HSV sediment classification with
 //!   row weights, then the improved adaptive median (Pauta-criterion window growth) on the
 //!   frames that hold sediment only;

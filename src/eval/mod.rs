@@ -5,7 +5,7 @@
 //!
 //! The steps, each in its own module:
 //! 1. [`formats`]: read TUM, EuRoC csv or KITTI files (detected from their content).
-//! 2. [`associate`]: pair poses by nearest timestamp within `max_diff` (evo
+//! 2. [`associate`](mod@associate): pair poses by nearest timestamp within `max_diff` (evo
 //!    `sync.associate_trajectories`), or by index when a trajectory has no timestamps (KITTI).
 //! 3. [`align`]: Umeyama (1991) alignment of the estimated positions onto the ground-truth
 //!    ones over all pairs: SE(3) (`evo_ape --align`), Sim(3) (`--align --correct_scale`,

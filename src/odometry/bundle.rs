@@ -34,7 +34,7 @@ const MIN_DEPTH: f64 = 1e-6;
 pub struct BundleObservation {
     /// Index into [`BundleProblem::cam_from_world`].
     pub pose: usize,
-    /// Index into [`BundleProblem::points`].
+    /// Index into [`BundleProblem::points_in_world`].
     pub point: usize,
     /// The undistorted normalised image point (`z = 1`).
     pub normalized: Vector2<f64>,
