@@ -145,3 +145,31 @@ fn a_turn_on_the_spot_before_the_swim_initialises_soon_after_the_first_translati
     let ate = s["ate_percent_of_path"].as_f64().unwrap();
     assert!(ate < 4.0, "ATE {ate} %");
 }
+
+#[test]
+fn a_blackout_is_crossed_by_relocalising_against_the_last_keyframe() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    // 1 s of textureless water (15 frames): every track is lost.
+    simulate(
+        &dive,
+        &[
+            "--seconds",
+            "8",
+            "--fps",
+            "15",
+            "--seed",
+            "6",
+            "--blackout",
+            "3:1",
+        ],
+    );
+    let s = process_json(&dive, &dir.path().join("out"), &["--mode", "mono"]);
+    // One map: the same scale and frame before and after (a new map gave 26.6 % here).
+    assert_eq!(s["maps"], 1, "{s}");
+    assert!(s["relocalisations"].as_u64().unwrap() >= 1);
+    assert_eq!(s["tracking_lost_frames"], 15, "{s}");
+    // 0.55 % here.
+    let ate = s["ate_percent_of_path"].as_f64().unwrap();
+    assert!(ate < 1.5, "ATE {ate} %");
+}

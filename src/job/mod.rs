@@ -116,6 +116,9 @@ pub struct Summary {
     /// Maps a monocular run started (more than one: it was lost long enough to start anew).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub maps: Option<usize>,
+    /// Lost frames a monocular run found again against its last keyframe.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub relocalisations: Option<usize>,
     /// Why a monocular run that never initialised did not (its last attempt's reason, or that
     /// no attempt was made).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -231,6 +234,7 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
         mean_matches: mean_matches(&vo.statuses),
         camera: None,
         maps: None,
+        relocalisations: None,
         not_initialised: None,
         inertial,
         gyro_bias_rad_s: vo.gyro_bias_rad_s().map(|b| [b.x, b.y, b.z]),

@@ -68,6 +68,7 @@ pub(super) fn run(
         mean_matches: mean_matches(&vo.statuses),
         camera: Some(camera),
         maps: Some(vo.maps_started),
+        relocalisations: Some(vo.relocalisations),
         not_initialised: vo.initialization_frame.is_none().then(|| {
             vo.last_init_failure
                 .clone()

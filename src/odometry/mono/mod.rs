@@ -25,12 +25,18 @@
 //!    bundle adjustment runs over the last [`MonoParams::window`] keyframes (the oldest two
 //!    fixed: the gauge), points that no longer fit are culled, and new corners are detected
 //!    away from the live tracks.
-//! 5. **Lost**: a frame with too few inliers takes the predicted pose (constant velocity in
-//!    SE(3), the rotation from the gyro where there is one) and is marked lost; after
-//!    [`MonoParams::reinit_after_lost`] lost frames in a row the map is given up and the path
-//!    initialises anew (a new world frame and scale: the trajectory's later part is not in the
-//!    earlier part's frame; relocalisation against old keyframes with ORB descriptors and
-//!    joining maps are not built yet).
+//! 5. **Lost and relocalised**: a frame with too few inliers is looked for against the last
+//!    keyframe (`MonoOdometry::relocalise`): its points tracked by KLT from the keyframe's
+//!    image, each guessed where the predicted pose (constant velocity in SE(3), the rotation
+//!    from the gyro where there is one) puts it; a first PnP on those places the guesses of a
+//!    second round, and a second PnP with at least [`MonoParams::reloc_min_inliers`] inliers
+//!    gives the pose. The tracks then start anew on its inliers, each with its map point: the
+//!    same map, scale and frame. Otherwise the frame takes the predicted pose and is marked
+//!    lost; after [`MonoParams::reinit_after_lost`] lost frames in a row the map is given up and
+//!    the path initialises anew (a new world frame and scale: the trajectory's later part is
+//!    not in the earlier part's frame; joining the maps where the old one is seen again is not
+//!    built yet). ORB descriptors were tried for this and matched too poorly on the reef's sand
+//!    (see `benches/runs/2026-12-20-mono.md`).
 //!
 //! The gyro (when the recording has one) predicts each frame's rotation, and the vision
 //! rotations between keyframes teach its bias, as in the stereo path. The scale stays unknown:
@@ -45,7 +51,7 @@ use rand::rngs::ChaCha8Rng;
 
 use super::bundle::BundleParams;
 use super::{FrameStatus, PoseSource, StageMs};
-use crate::geometry::pnp::{PnpCorrespondence, PnpParams, ransac_pnp};
+use crate::geometry::pnp::{PnpCorrespondence, PnpFit, PnpParams, ransac_pnp};
 use crate::geometry::two_view::{Correspondence, InitParams, PointLimits, initialize};
 use crate::imu::InertialAid;
 use crate::io::tum::StampedPose;
@@ -88,6 +94,9 @@ pub struct MonoParams {
     pub min_inliers: usize,
     /// Lost frames in a row after which the map is given up and the path initialises anew.
     pub reinit_after_lost: usize,
+    /// Relocalisation needs this many PnP inliers among the last keyframe's points tracked
+    /// into a lost frame.
+    pub reloc_min_inliers: usize,
     pub seed: u64,
 }
 
@@ -117,7 +126,8 @@ impl Default for MonoParams {
             min_init_tracks: 80,
             max_init_frames: 30,
             min_inliers: 15,
-            reinit_after_lost: 15,
+            reinit_after_lost: 45,
+            reloc_min_inliers: 30,
             seed: 1,
         }
     }
@@ -138,6 +148,21 @@ enum State {
     /// A map to track against.
     Tracking,
 }
+
+/// Inliers the first round of a relocalisation needs (its pose only places the second round's
+/// guesses).
+const RELOC_FIRST_ROUND_INLIERS: usize = 12;
+
+/// The last keyframe as relocalisation needs it: its image, and where its tracks with a live
+/// map point were (pixel, point).
+#[derive(Debug, Clone)]
+struct KeyframeView {
+    image: GrayImage,
+    seen: Vec<(Vector2<f64>, usize)>,
+}
+
+/// Tracks found again in a lost frame: `(pixel, normalised, map point)` each.
+type FoundTracks = Vec<(Vector2<f64>, Vector2<f64>, usize)>;
 
 /// The running monocular odometry.
 pub struct MonoOdometry {
@@ -162,6 +187,11 @@ pub struct MonoOdometry {
     rng: ChaCha8Rng,
     /// Why the last initialisation attempt failed (while there is no map).
     pub last_init_failure: Option<String>,
+    /// The last keyframe's image and its tracks with a live map point (pixel, point): what a
+    /// lost frame is relocalised against.
+    last_keyframe_view: Option<KeyframeView>,
+    /// Frames recovered by relocalisation after a loss.
+    pub relocalisations: usize,
     /// The first frame (index) with a pose from a map, and how many maps were started.
     pub initialization_frame: Option<usize>,
     pub maps_started: usize,
@@ -201,6 +231,8 @@ impl MonoOdometry {
             next_id: 0,
             frame_index: 0,
             last_init_failure: None,
+            last_keyframe_view: None,
+            relocalisations: 0,
             initialization_frame: None,
             maps_started: 0,
             keyframes: 0,
@@ -241,9 +273,9 @@ impl MonoOdometry {
             keyframe: false,
         };
         if matches!(self.state, State::Tracking) {
-            self.track_frame(t_ns, &pyramid, rotation, &mut status);
+            self.track_frame(t_ns, image, &pyramid, rotation, &mut status);
         } else {
-            self.initialise(t_ns, &pyramid, &mut status);
+            self.initialise(t_ns, image, &pyramid, &mut status);
         }
         self.previous = Some(pyramid);
         self.frame_index += 1;
@@ -331,7 +363,13 @@ impl MonoOdometry {
     }
 
     /// Before a map: make this frame the reference, or try to initialise against it.
-    fn initialise(&mut self, t_ns: i64, pyramid: &Pyramid, status: &mut FrameStatus) {
+    fn initialise(
+        &mut self,
+        t_ns: i64,
+        image: &GrayImage,
+        pyramid: &Pyramid,
+        status: &mut FrameStatus,
+    ) {
         status.lost = true;
         status.source = PoseSource::Uninitialised;
         let restart = match &self.state {
@@ -428,6 +466,7 @@ impl MonoOdometry {
             self.record_pose(reference_t_ns, Isometry3::identity());
         }
         self.record_pose(t_ns, init.cam2_from_cam1);
+        self.remember_keyframe_view(image);
         self.detect(pyramid, Some(k1));
     }
 
@@ -481,6 +520,7 @@ impl MonoOdometry {
     fn track_frame(
         &mut self,
         t_ns: i64,
+        image: &GrayImage,
         pyramid: &Pyramid,
         rotation: Option<UnitQuaternion<f64>>,
         status: &mut FrameStatus,
@@ -506,7 +546,8 @@ impl MonoOdometry {
         let fit = ransac_pnp(&correspondences, &self.params.pnp, &mut self.rng)
             .ok()
             .filter(|f| f.inlier_count >= self.params.min_inliers);
-        let Some(fit) = fit else {
+        let relocalised = fit.is_none();
+        let Some(fit) = fit.or_else(|| self.relocalise(pyramid, &predicted)) else {
             status.lost = true;
             status.source = if rotation.is_some() {
                 PoseSource::Inertial
@@ -522,16 +563,22 @@ impl MonoOdometry {
         };
         self.lost_in_a_row = 0;
         status.inliers = fit.inlier_count;
-        // Tracks whose point is an outlier have slipped (or the point is wrong): dropped.
-        let mut drop = vec![false; self.tracks.len()];
-        for ((i, _), inlier) in with_point.iter().zip(&fit.inliers) {
-            drop[*i] = !inlier;
+        // Tracks whose point is an outlier have slipped (or the point is wrong): dropped. (A
+        // relocalised frame's tracks are its inliers already.)
+        if !relocalised {
+            let mut drop = vec![false; self.tracks.len()];
+            for ((i, _), inlier) in with_point.iter().zip(&fit.inliers) {
+                drop[*i] = !inlier;
+            }
+            let mut k = 0;
+            self.tracks.retain(|_| {
+                k += 1;
+                !drop[k - 1]
+            });
+        } else {
+            // The constant velocity restarts here, not from the predicted poses of the gap.
+            self.last = None;
         }
-        let mut k = 0;
-        self.tracks.retain(|_| {
-            k += 1;
-            !drop[k - 1]
-        });
         let pose = fit.cam_from_world;
         self.frames_since_keyframe += 1;
         let due = (fit.inlier_count as f64)
@@ -542,7 +589,7 @@ impl MonoOdometry {
             self.record_pose(t_ns, pose);
             return;
         }
-        let pose = self.take_keyframe(t_ns, pose, pyramid);
+        let pose = self.take_keyframe(t_ns, pose, pyramid, image);
         status.keyframe = true;
         self.keyframe_inliers = fit.inlier_count;
         self.record_pose(t_ns, pose);
@@ -555,6 +602,7 @@ impl MonoOdometry {
         t_ns: i64,
         cam_from_world: Isometry3<f64>,
         pyramid: &Pyramid,
+        image: &GrayImage,
     ) -> Isometry3<f64> {
         let kf = self.map.add_keyframe(t_ns, cam_from_world);
         self.map.extend(kf, &mut self.tracks, &self.params);
@@ -569,8 +617,114 @@ impl MonoOdometry {
         self.frames_since_keyframe = 0;
         let pose = self.map.keyframes[kf].cam_from_world;
         self.teach_bias(kf);
+        self.remember_keyframe_view(image);
         self.detect(pyramid, Some(kf));
         pose
+    }
+
+    /// Keep this keyframe's image and its tracks with a live map point for relocalisation.
+    fn remember_keyframe_view(&mut self, image: &GrayImage) {
+        let seen: Vec<(Vector2<f64>, usize)> = self
+            .tracks
+            .iter()
+            .filter_map(|t| {
+                t.point
+                    .filter(|&p| !self.map.points[p].bad)
+                    .map(|p| (t.pixel, p))
+            })
+            .collect();
+        self.last_keyframe_view = Some(KeyframeView {
+            image: image.clone(),
+            seen,
+        });
+    }
+
+    /// The keyframe's points `seen` tracked by KLT from `kf` into `next`, each guessed where
+    /// `cam_from_world` puts it: `(pixel, normalised, point)` and the PnP correspondences.
+    fn track_from_keyframe(
+        &self,
+        kf: &Pyramid,
+        next: &Pyramid,
+        seen: &[(Vector2<f64>, usize)],
+        cam_from_world: &Isometry3<f64>,
+    ) -> (FoundTracks, Vec<PnpCorrespondence>) {
+        let mut points = Vec::new();
+        let mut guesses = Vec::new();
+        for (i, (pixel, p)) in seen.iter().enumerate() {
+            let q = cam_from_world * nalgebra::Point3::from(self.map.points[*p].p_in_world);
+            if let Some(at) = self.camera.project(&q.coords) {
+                points.push((i as u64, *pixel));
+                guesses.push(at - pixel);
+            }
+        }
+        let found = track(kf, next, &points, Some(&guesses), &self.params.klt);
+        let mut tracks = Vec::new();
+        let mut correspondences = Vec::new();
+        for t in &found {
+            let point = seen[t.id as usize].1;
+            let Ok(ray) = self.camera.unproject(&t.to) else {
+                continue;
+            };
+            let normalized = Vector2::new(ray.x, ray.y);
+            correspondences.push(PnpCorrespondence {
+                p_in_world: self.map.points[point].p_in_world,
+                observed: normalized,
+            });
+            tracks.push((t.to, normalized, point));
+        }
+        (tracks, correspondences)
+    }
+
+    /// A lost frame found again: the last keyframe's points tracked into it by KLT from where
+    /// the predicted pose puts them, then PnP in RANSAC with at least
+    /// [`MonoParams::reloc_min_inliers`] inliers. On success the tracks start anew on the
+    /// inliers, each with its map point (the frame is then tracked as any other, and becomes a
+    /// keyframe when its inliers are few against the last keyframe's).
+    fn relocalise(&mut self, next: &Pyramid, predicted: &Isometry3<f64>) -> Option<PnpFit> {
+        let KeyframeView { image, seen } = self.last_keyframe_view.as_ref()?;
+        let seen: Vec<(Vector2<f64>, usize)> = seen
+            .iter()
+            .copied()
+            .filter(|(_, p)| !self.map.points[*p].bad)
+            .collect();
+        let kf = Pyramid::new(image, self.params.klt.levels);
+        // Two rounds: the points tracked from the predicted pose give a first pose (a few
+        // inliers suffice for it), which places the guesses of the second round.
+        let first = self.track_from_keyframe(&kf, next, &seen, predicted);
+        let rough = PnpParams {
+            min_inliers: RELOC_FIRST_ROUND_INLIERS,
+            ..self.params.pnp
+        };
+        let pose = ransac_pnp(&first.1, &rough, &mut self.rng)
+            .ok()?
+            .cam_from_world;
+        let (tracks, correspondences) = self.track_from_keyframe(&kf, next, &seen, &pose);
+        let params = PnpParams {
+            min_inliers: self.params.reloc_min_inliers,
+            ..self.params.pnp
+        };
+        let fit = ransac_pnp(&correspondences, &params, &mut self.rng).ok()?;
+        self.tracks.clear();
+        for ((pixel, normalized, point), inlier) in tracks.into_iter().zip(&fit.inliers) {
+            if *inlier {
+                self.next_id += 1;
+                self.tracks.push(FeatureTrack {
+                    id: self.next_id,
+                    pixel,
+                    normalized,
+                    birth: None,
+                    point: Some(point),
+                });
+            }
+        }
+        self.relocalisations += 1;
+        // The correspondences are now the new tracks, one for one with the fit's flags.
+        let inliers = vec![true; self.tracks.len()];
+        Some(PnpFit {
+            inlier_count: inliers.len(),
+            inliers,
+            ..fit
+        })
     }
 
     /// The vision rotation from the previous keyframe to keyframe `kf` teaches the gyro bias;
