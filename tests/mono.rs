@@ -117,26 +117,9 @@ fn the_micro_slice_is_not_initialised_for_want_of_motion() {
 
 #[test]
 fn a_turn_on_the_spot_before_the_swim_initialises_soon_after_the_first_translation() {
-    let dir = tempfile::tempdir().unwrap();
-    let dive = dir.path().join("dive");
     // 90 deg of yaw over 4 s on the spot; the forward speed ramps up from 3.5 s (frame 52).
-    simulate(
-        &dive,
-        &[
-            "--seconds",
-            "8",
-            "--fps",
-            "15",
-            "--seed",
-            "5",
-            "--spin-start",
-            "4",
-        ],
-    );
-    let sim: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dive.join("sim.json")).unwrap()).unwrap();
+    let (sim, s) = mono_on_an_8_s_dive(&["--seed", "5", "--spin-start", "4"]);
     assert_eq!(sim["spin_start_s"], 4.0);
-    let s = process_json(&dive, &dir.path().join("out"), &["--mode", "mono"]);
     let init = s["initialization_frame"].as_u64().expect("initialised");
     assert!(init <= 52 + 30, "initialised at frame {init}");
     assert_eq!(s["tracking_lost_frames"], 0);
@@ -148,23 +131,8 @@ fn a_turn_on_the_spot_before_the_swim_initialises_soon_after_the_first_translati
 
 #[test]
 fn a_blackout_is_crossed_by_relocalising_against_the_last_keyframe() {
-    let dir = tempfile::tempdir().unwrap();
-    let dive = dir.path().join("dive");
     // 1 s of textureless water (15 frames): every track is lost.
-    simulate(
-        &dive,
-        &[
-            "--seconds",
-            "8",
-            "--fps",
-            "15",
-            "--seed",
-            "6",
-            "--blackout",
-            "3:1",
-        ],
-    );
-    let s = process_json(&dive, &dir.path().join("out"), &["--mode", "mono"]);
+    let (_, s) = mono_on_an_8_s_dive(&["--seed", "6", "--blackout", "3:1"]);
     // One map: the same scale and frame before and after (a new map gave 26.6 % here).
     assert_eq!(s["maps"], 1, "{s}");
     assert!(s["relocalisations"].as_u64().unwrap() >= 1);
@@ -172,4 +140,17 @@ fn a_blackout_is_crossed_by_relocalising_against_the_last_keyframe() {
     // 0.55 % here.
     let ate = s["ate_percent_of_path"].as_f64().unwrap();
     assert!(ate < 1.5, "ATE {ate} %");
+}
+
+/// An 8 s dive at 15 fps with `args` through the monocular path: its `sim.json` and summary.
+fn mono_on_an_8_s_dive(args: &[&str]) -> (serde_json::Value, serde_json::Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    let mut all = vec!["--seconds", "8", "--fps", "15"];
+    all.extend_from_slice(args);
+    simulate(&dive, &all);
+    let sim =
+        serde_json::from_str(&std::fs::read_to_string(dive.join("sim.json")).unwrap()).unwrap();
+    let s = process_json(&dive, &dir.path().join("out"), &["--mode", "mono"]);
+    (sim, s)
 }
