@@ -325,8 +325,9 @@ fn weights<M: Measurement>(pose: &Isometry3<f64>, ms: &[M]) -> Vec<Matrix3<f64>>
         .collect()
 }
 
-/// The Huber loss of a squared Mahalanobis distance `s`.
-fn huber_loss(s: f64, k: Option<f64>) -> f64 {
+/// The Huber loss of a squared distance `s` (a Mahalanobis distance here, a reprojection error
+/// in [`super::pnp`] and the bundle adjustment).
+pub(crate) fn huber_loss(s: f64, k: Option<f64>) -> f64 {
     match k {
         Some(k) if s > k * k => 2.0 * k * s.sqrt() - k * k,
         _ => s,
@@ -334,7 +335,7 @@ fn huber_loss(s: f64, k: Option<f64>) -> f64 {
 }
 
 /// Its derivative: the weight of the measurement in the normal equations.
-fn huber_weight(s: f64, k: Option<f64>) -> f64 {
+pub(crate) fn huber_weight(s: f64, k: Option<f64>) -> f64 {
     match k {
         Some(k) if s > k * k => k / s.sqrt(),
         _ => 1.0,

@@ -50,7 +50,7 @@ use rand::Rng;
 
 use super::consensus::{LoopSettings, classify, consensus};
 use super::horn::absolute_orientation;
-use super::lm::Termination;
+use super::lm::{Termination, huber_loss, huber_weight};
 use super::ransac::RansacError;
 use super::se3;
 use super::so3::hat;
@@ -307,22 +307,6 @@ pub struct PnpReport {
     pub final_cost: f64,
     pub iterations: usize,
     pub termination: Termination,
-}
-
-/// The Huber loss of a squared error `s` (the loss of [`super::lm`]).
-fn huber_loss(s: f64, k: Option<f64>) -> f64 {
-    match k {
-        Some(k) if s > k * k => 2.0 * k * s.sqrt() - k * k,
-        _ => s,
-    }
-}
-
-/// Its derivative: the weight of the measurement in the normal equations.
-fn huber_weight(s: f64, k: Option<f64>) -> f64 {
-    match k {
-        Some(k) if s > k * k => k / s.sqrt(),
-        _ => 1.0,
-    }
 }
 
 fn cost(pose: &Isometry3<f64>, cs: &[PnpCorrespondence], huber: Option<f64>) -> f64 {

@@ -24,6 +24,7 @@
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, SMatrix, Translation3, UnitQuaternion};
 use nalgebra::{Vector2, Vector3};
 
+use crate::geometry::lm::{huber_loss, huber_weight};
 use crate::geometry::so3::hat;
 
 /// Depth below which a point counts as behind its camera.
@@ -126,22 +127,6 @@ pub fn jacobians(
     Some((dr_dq * dq_dpose, dr_dq * r))
 }
 
-/// The Huber weight of a residual of squared length `r2`.
-fn huber_weight(r2: f64, huber_px: Option<f64>) -> f64 {
-    match huber_px {
-        Some(k) if r2 > k * k => k / r2.sqrt(),
-        _ => 1.0,
-    }
-}
-
-/// The Huber cost of a residual of squared length `r2`.
-fn huber_cost(r2: f64, huber_px: Option<f64>) -> f64 {
-    match huber_px {
-        Some(k) if r2 > k * k => 2.0 * k * r2.sqrt() - k * k,
-        _ => r2,
-    }
-}
-
 /// The total cost and the sum of squared residuals over the active observations; `None` when
 /// one of them is behind its camera.
 fn cost(problem: &BundleProblem, active: &[bool], params: &BundleParams) -> Option<(f64, f64)> {
@@ -154,7 +139,7 @@ fn cost(problem: &BundleProblem, active: &[bool], params: &BundleParams) -> Opti
             params.focal_px,
         )?;
         let r2 = r.norm_squared();
-        c += huber_cost(r2, params.huber_px);
+        c += huber_loss(r2, params.huber_px);
         sq += r2;
     }
     Some((c, sq))
