@@ -64,6 +64,14 @@
 //! tests compare `(n v - S)²` with `k² (n S₂ - S²)` in `f64` (exact integers below 2^53), so the
 //! result does not depend on the summation order: rows run in parallel (rayon) and equal the
 //! serial, slow reference. A flat neighbourhood (`sigma = 0`) flags any differing pixel.
+//!
+//! The plane is read with its borders replicated, and a row is decided [`LANES`] pixels at a
+//! time where `k²` is an integer up to 16 and the window at most 7x7 (the defaults): each
+//! pixel's ring sorted by a sorting network in a byte lane of its own, the ESD's steps run in
+//! `i32` lanes (the sums fit, and the integer Pauta test decides as the `f64` one does), and
+//! a smallest and a largest value equally far from the mean settled lane by lane in ring
+//! order, as the per-pixel path settles them. Other parameters take the per-pixel path. The
+//! tests hold the two paths, and the AVX2 build of the blocks, equal on images full of ties.
 
 use image::DynamicImage;
 use rayon::prelude::*;
@@ -468,63 +476,388 @@ fn iamf_decide(
     }
 }
 
+/// The `k²` of the block path: an integer up to 16 (k up to 4), with windows up to 7x7, where
+/// `i32` sums and the integer Pauta test decide exactly as the `f64` form does; `None`
+/// otherwise (every pixel takes the per-pixel path).
+fn block_k2(max_r: usize, k2: f64) -> Option<i32> {
+    (max_r <= BLOCK_MAX_RADIUS && k2.fract() == 0.0 && (0.0..=16.0).contains(&k2))
+        .then_some(k2 as i32)
+}
+
+/// The plane with its borders replicated `r` pixels out on every side (row-major, width
+/// `w + 2r`): a window read from it is the window of the clamped reads.
+fn replicate_borders(px: &[u8], w: usize, h: usize, r: usize) -> Vec<u8> {
+    let pw = w + 2 * r;
+    let mut out = vec![0u8; pw * (h + 2 * r)];
+    for (py, row) in out.chunks_exact_mut(pw).enumerate() {
+        let y = py.saturating_sub(r).min(h - 1);
+        let src = &px[y * w..(y + 1) * w];
+        row[r..r + w].copy_from_slice(src);
+        row[..r].fill(src[0]);
+        row[r + w..].fill(src[w - 1]);
+    }
+    out
+}
+
 fn iamf_plane(px: &[u8], w: usize, h: usize, max_r: usize, k_sigma: f64) -> Vec<u8> {
+    iamf_plane_with(px, w, h, max_r, k_sigma, true)
+}
+
+/// [`iamf_plane`], with the block path where it applies (`blocks`) or every pixel alone.
+fn iamf_plane_with(
+    px: &[u8],
+    w: usize,
+    h: usize,
+    max_r: usize,
+    k_sigma: f64,
+    blocks: bool,
+) -> Vec<u8> {
     let k2 = k_sigma * k_sigma;
-    // Each ring's offsets from the centre in a row-major image of width `w`.
+    let block_k2 = block_k2(max_r, k2).filter(|_| blocks);
+    let networks = Networks::new();
+    // Every window is read from the padded plane, so that none needs a clamped read.
+    let padded = replicate_borders(px, w, h, max_r);
+    let pw = w + 2 * max_r;
+    // Each ring's offsets from the centre in the padded plane.
     let offsets: Vec<Vec<isize>> = (0..=max_r)
         .map(|r| {
             ring_offsets(r as isize)
-                .map(|(dx, dy)| dy * w as isize + dx)
+                .map(|(dx, dy)| dy * pw as isize + dx)
                 .collect()
         })
         .collect();
+    // The last block of a row ends at its last pixel (it may overlap the one before it, whose
+    // pixels it decides again, the same way).
+    let last_block = block_k2.and(w.checked_sub(LANES));
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w.max(1))
         .enumerate()
         .for_each_init(Vec::new, |window, (y, row)| {
-            let clamped = |x: usize, dx: isize, dy: isize| -> u8 {
-                let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
-                let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
-                px[yy * w + xx]
+            // The padded index of pixel (x, y).
+            let centre = |x: usize| (y + max_r) * pw + x + max_r;
+            let decide = |x: usize| -> Decision {
+                let c = centre(x);
+                iamf_decide(i64::from(padded[c]), max_r, k2, |r, buf| {
+                    for (b, &d) in buf.iter_mut().zip(&offsets[r]) {
+                        *b = i64::from(padded[c.wrapping_add_signed(d)]);
+                    }
+                    offsets[r].len()
+                })
             };
-            let interior_y = y >= max_r && y + max_r < h;
-            for (x, o) in row.iter_mut().enumerate() {
-                let centre = y * w + x;
-                let z = i64::from(px[centre]);
-                let decided = if interior_y && x >= max_r && x + max_r < w {
-                    iamf_decide(z, max_r, k2, |r, buf| {
-                        for (b, &d) in buf.iter_mut().zip(&offsets[r]) {
-                            *b = i64::from(px[centre.wrapping_add_signed(d)]);
-                        }
-                        offsets[r].len()
-                    })
-                } else {
-                    iamf_decide(z, max_r, k2, |r, buf| {
-                        let mut len = 0;
-                        for (b, (dx, dy)) in buf.iter_mut().zip(ring_offsets(r as isize)) {
-                            *b = i64::from(clamped(x, dx, dy));
-                            len += 1;
-                        }
-                        len
-                    })
-                };
-                *o = match decided {
+            let mut apply = |x: usize, decided: Decision| -> u8 {
+                match decided {
                     Decision::Keep(v) => v,
                     Decision::Median(r) => {
-                        let ri = r as isize;
+                        let c = centre(x);
                         window.clear();
-                        for dy in -ri..=ri {
-                            for dx in -ri..=ri {
-                                window.push(clamped(x, dx, dy));
-                            }
+                        for dy in 0..=2 * r {
+                            let start = c + dy * pw - r * pw - r;
+                            window.extend_from_slice(&padded[start..start + 2 * r + 1]);
                         }
                         let mid = window.len() / 2;
                         *window.select_nth_unstable(mid).1
                     }
-                };
+                }
+            };
+            match (block_k2, last_block) {
+                (Some(k2i), Some(last)) => {
+                    let mut x = 0;
+                    while x < w {
+                        let x0 = x.min(last);
+                        let decided = block_decide_dispatch(
+                            &padded,
+                            centre(x0),
+                            &offsets,
+                            max_r,
+                            k2i,
+                            &networks,
+                        );
+                        for (l, d) in decided.into_iter().enumerate().skip(x - x0) {
+                            row[x0 + l] = apply(x0 + l, d);
+                        }
+                        x = x0 + LANES;
+                    }
+                }
+                _ => {
+                    for (x, o) in row.iter_mut().enumerate() {
+                        *o = apply(x, decide(x));
+                    }
+                }
             }
         });
     out
+}
+
+/// Pixels of one row that the block path decides together (one byte lane each).
+const LANES: usize = 32;
+
+/// Largest radius of the block path: its sums fit `i32` up to 7x7 windows.
+const BLOCK_MAX_RADIUS: usize = 3;
+
+/// Batcher's odd-even merge sort network for `n` values, as compare-exchange pairs `(i, j)`,
+/// `i < j` (the network for the next power of two with the pairs that touch an index
+/// `>= n` left out: those only ever meet values larger than all others).
+fn sorting_network(n: usize) -> Vec<(usize, usize)> {
+    let mut pairs = Vec::new();
+    let mut p = 1;
+    while p < n {
+        let mut k = p;
+        while k >= 1 {
+            let mut j = k % p;
+            while j + k < n {
+                for i in 0..k.min(n - j - k) {
+                    if (i + j) / (2 * p) == (i + j + k) / (2 * p) {
+                        pairs.push((i + j, i + j + k));
+                    }
+                }
+                j += 2 * k;
+            }
+            k /= 2;
+        }
+        p *= 2;
+    }
+    pairs
+}
+
+/// The sorting networks of the block path's rings (8, 16 and 24 values).
+struct Networks([Vec<(usize, usize)>; BLOCK_MAX_RADIUS]);
+
+impl Networks {
+    fn new() -> Self {
+        Self(std::array::from_fn(|i| sorting_network(8 * (i + 1))))
+    }
+}
+
+/// The block path's state of [`LANES`] pixels: sums over the clean neighbourhood, whether a
+/// pixel still grows its window, and its final radius.
+struct BlockState {
+    n: [i32; LANES],
+    s1: [i32; LANES],
+    s2: [i32; LANES],
+    growing: [bool; LANES],
+    r_final: [u8; LANES],
+}
+
+/// `a` where `mask` is all ones, `b` where it is zero (bitwise, so that the compiler keeps it
+/// in registers rather than making masked stores of it).
+#[inline(always)]
+fn blend(mask: i32, a: i32, b: i32) -> i32 {
+    b ^ ((a ^ b) & mask)
+}
+
+/// Sort each lane of `v` by a sorting network.
+#[inline(always)]
+fn sort_lanes<const LEN: usize>(v: &mut [[u8; LANES]; LEN], network: &[(usize, usize)]) {
+    for &(i, j) in network {
+        let (head, tail) = v.split_at_mut(j);
+        for (a, b) in head[i].iter_mut().zip(tail[0].iter_mut()) {
+            let (lo, hi) = ((*a).min(*b), (*a).max(*b));
+            (*a, *b) = (lo, hi);
+        }
+    }
+}
+
+/// Lane by lane, the two ends of what remains of a sorted ring after `t` values were taken
+/// out, `lo[lane]` of them from the bottom: the values at `lo` and at `LEN - 1 - t + lo`
+/// (masked blends over the `t + 1` possible `lo`, so that the lanes stay in registers).
+#[inline(always)]
+fn ends<const LEN: usize>(
+    sorted: &[[u8; LANES]; LEN],
+    lo: &[u8; LANES],
+    t: usize,
+) -> ([u8; LANES], [u8; LANES]) {
+    let (mut vl, mut vh) = ([0u8; LANES], [0u8; LANES]);
+    for k in 0..=t {
+        for l in 0..LANES {
+            let mask = 0u8.wrapping_sub(u8::from(lo[l] == k as u8));
+            vl[l] |= sorted[k][l] & mask;
+            vh[l] |= sorted[LEN - 1 - t + k][l] & mask;
+        }
+    }
+    (vl, vh)
+}
+
+/// Whether lane `l` takes its low end at a tie: a smallest value `vl` (sorted index `lo`) and
+/// a largest `vh` (`hi`) equally far from the mean. As the scalar path decides: the pixel
+/// met first in the ring, the low group being taken in ring order from its bottom and the
+/// high group in ring order from its top (bit `k` of a mask is ring position `k`).
+fn tie_takes_low<const LEN: usize>(
+    ring: &[[u8; LANES]; LEN],
+    l: usize,
+    (vl, vh): (u8, u8),
+    (lo, hi): (usize, usize),
+) -> bool {
+    let (mut eq_low, mut eq_high, mut below_low, mut up_to_high) = (0u32, 0u32, 0usize, 0usize);
+    for (k, v) in ring.iter().enumerate() {
+        let v = v[l];
+        eq_low |= u32::from(v == vl) << k;
+        eq_high |= u32::from(v == vh) << k;
+        below_low += usize::from(v < vl);
+        up_to_high += usize::from(v <= vh);
+    }
+    // The position of the `n`-th (from 0) set bit.
+    let nth = |mut mask: u32, n: usize| {
+        for _ in 0..n {
+            mask &= mask.wrapping_sub(1);
+        }
+        mask.trailing_zeros()
+    };
+    nth(eq_low, lo - below_low) < nth(eq_high, up_to_high - 1 - hi)
+}
+
+/// Ring `LEN / 8` of the block (module docs' steps 1 and 2, every lane at once, in the scalar
+/// [`iamf_decide`]'s order): each lane's ring sorted by a network, the generalised ESD over
+/// both ends with the exact integer Pauta test (a smallest and a largest value equally far
+/// from the mean settled lane by lane as the scalar path settles them), the outliers' sums
+/// taken out of the growing lanes.
+#[inline(always)]
+fn block_ring<const LEN: usize>(
+    ring: &[[u8; LANES]; LEN],
+    network: &[(usize, usize)],
+    k2: i32,
+    st: &mut BlockState,
+) {
+    let r = (LEN / 8) as u8;
+    let (mut a, mut q) = ([0i32; LANES], [0i32; LANES]);
+    for v in ring {
+        for l in 0..LANES {
+            let b = i32::from(v[l]);
+            a[l] += b;
+            q[l] += b * b;
+        }
+    }
+    for l in 0..LANES {
+        let g = i32::from(st.growing[l]);
+        st.n[l] += g * LEN as i32;
+        st.s1[l] += g * a[l];
+        st.s2[l] += g * q[l];
+    }
+    let mut sorted = *ring;
+    sort_lanes(&mut sorted, network);
+    let (mut tn, mut t1, mut t2) = (st.n, st.s1, st.s2);
+    let (mut kn, mut k1, mut kq) = (st.n, st.s1, st.s2);
+    let mut lo = [0u8; LANES];
+    for t in 0..LEN / 2 {
+        let (vl, vh) = ends(&sorted, &lo, t);
+        let mut take_low = [false; LANES];
+        let mut tie = [false; LANES];
+        for l in 0..LANES {
+            let (bl, bh) = (i32::from(vl[l]), i32::from(vh[l]));
+            let (dl, dh) = ((tn[l] * bl - t1[l]).abs(), (tn[l] * bh - t1[l]).abs());
+            take_low[l] = dl >= dh;
+            tie[l] = dl == dh && bl != bh;
+        }
+        if tie.iter().any(|&t| t) {
+            for l in (0..LANES).filter(|&l| tie[l]) {
+                let lo = usize::from(lo[l]);
+                take_low[l] = tie_takes_low(ring, l, (vl[l], vh[l]), (lo, LEN - 1 - t + lo));
+            }
+        }
+        for l in 0..LANES {
+            let (bl, bh) = (i32::from(vl[l]), i32::from(vh[l]));
+            let b = blend(-i32::from(take_low[l]), bl, bh);
+            let (m, a, q) = (tn[l] - 1, t1[l] - b, t2[l] - b * b);
+            let dev = m * b - a;
+            let outlier = -i32::from(dev * dev > k2 * (m * q - a * a));
+            kn[l] = blend(outlier, m, kn[l]);
+            k1[l] = blend(outlier, a, k1[l]);
+            kq[l] = blend(outlier, q, kq[l]);
+            lo[l] += u8::from(take_low[l]);
+            (tn[l], t1[l], t2[l]) = (m, a, q);
+        }
+    }
+    for l in 0..LANES {
+        if st.growing[l] {
+            // A clean border (the ESD flagged nothing) ends the growth at this radius.
+            if kn[l] == st.n[l] {
+                st.growing[l] = false;
+                st.r_final[l] = r;
+            }
+            (st.n[l], st.s1[l], st.s2[l]) = (kn[l], k1[l], kq[l]);
+        }
+    }
+}
+
+/// The IAMF decisions of the [`LANES`] pixels from `centre` on (all at least `max_r` from
+/// every border).
+#[inline(always)]
+fn block_decide(
+    px: &[u8],
+    centre: usize,
+    offsets: &[Vec<isize>],
+    max_r: usize,
+    k2: i32,
+    networks: &Networks,
+) -> [Decision; LANES] {
+    let mut st = BlockState {
+        n: [0; LANES],
+        s1: [0; LANES],
+        s2: [0; LANES],
+        growing: [true; LANES],
+        r_final: [max_r as u8; LANES],
+    };
+    macro_rules! ring {
+        ($len:literal) => {{
+            let r = $len / 8;
+            let ring: [[u8; LANES]; $len] = std::array::from_fn(|k| {
+                let start = centre.wrapping_add_signed(offsets[r][k]);
+                let mut lane = [0u8; LANES];
+                lane.copy_from_slice(&px[start..start + LANES]);
+                lane
+            });
+            block_ring::<$len>(&ring, &networks.0[r - 1], k2, &mut st);
+        }};
+    }
+    ring!(8);
+    if max_r >= 2 && st.growing.iter().any(|&g| g) {
+        ring!(16);
+    }
+    if max_r >= 3 && st.growing.iter().any(|&g| g) {
+        ring!(24);
+    }
+    let mut z = [0u8; LANES];
+    z.copy_from_slice(&px[centre..centre + LANES]);
+    std::array::from_fn(|l| {
+        let (n, s1, s2) = (st.n[l], st.s1[l], st.s2[l]);
+        let dev = n * i32::from(z[l]) - s1;
+        if n > 0 && dev * dev <= k2 * (n * s2 - s1 * s1) {
+            Decision::Keep(z[l])
+        } else {
+            Decision::Median(usize::from(st.r_final[l]))
+        }
+    })
+}
+
+/// [`block_decide`], built for AVX2 where the CPU has it.
+fn block_decide_dispatch(
+    px: &[u8],
+    centre: usize,
+    offsets: &[Vec<isize>],
+    max_r: usize,
+    k2: i32,
+    networks: &Networks,
+) -> [Decision; LANES] {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `block_decide_avx2` needs only AVX2, detected just above.
+            return unsafe { block_decide_avx2(px, centre, offsets, max_r, k2, networks) };
+        }
+    }
+    block_decide(px, centre, offsets, max_r, k2, networks)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn block_decide_avx2(
+    px: &[u8],
+    centre: usize,
+    offsets: &[Vec<isize>],
+    max_r: usize,
+    k2: i32,
+    networks: &Networks,
+) -> [Decision; LANES] {
+    block_decide(px, centre, offsets, max_r, k2, networks)
 }
 
 /// The improved adaptive median filter on every frame, per channel (module docs); 8-bit gray
@@ -668,7 +1001,7 @@ mod tests {
 
     #[test]
     fn iamf_equals_the_slow_definition() {
-        for (w, h, seed) in [(1, 1, 1), (2, 5, 2), (17, 13, 3), (33, 21, 4)] {
+        for (w, h, seed) in [(1, 1, 1), (2, 5, 2), (17, 13, 3), (33, 21, 4), (70, 12, 5)] {
             let (_, noisy) = noisy_gray(w, h, 0.1, seed);
             // Also pure random images (every window textured).
             let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed + 50);
@@ -718,6 +1051,130 @@ mod tests {
                     .all(|(x, y, p)| p.0[c] == expected.get_pixel(x, y).0[0]),
                 "channel {c}"
             );
+        }
+    }
+
+    /// Noisy, random, few-level and symmetric images (the last two full of ties).
+    fn test_planes(w: u32, h: u32, seed: u64) -> Vec<GrayImage> {
+        let (_, noisy) = noisy_gray(w, h, 0.1, seed);
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(seed + 50);
+        let random = GrayImage::from_fn(w, h, |_, _| image::Luma([rng.random_range(0..=255u8)]));
+        let levels = GrayImage::from_fn(w, h, |_, _| {
+            image::Luma([[10, 20, 30, 200][rng.random_range(0..4usize)]])
+        });
+        let symmetric = GrayImage::from_fn(w, h, |_, _| {
+            image::Luma([[40, 50, 50, 50, 60][rng.random_range(0..5usize)]])
+        });
+        // A smooth ramp with a little noise: flat windows, as in rendered or hazy frames.
+        let smooth = GrayImage::from_fn(w, h, |x, y| {
+            image::Luma([(100 + (x + y) / 9 + rng.random_range(0..2u32)) as u8])
+        });
+        vec![noisy, random, levels, symmetric, smooth]
+    }
+
+    #[test]
+    fn blocks_equal_pixels_alone() {
+        for (w, h, seed) in [(32, 7, 61), (33, 9, 62), (95, 17, 63), (200, 24, 64)] {
+            for img in test_planes(w, h, seed) {
+                for max_window in [3, 5, 7] {
+                    let r = (max_window - 1) / 2;
+                    let (w, h) = (w as usize, h as usize);
+                    let blocks = iamf_plane_with(img.as_raw(), w, h, r, 3.0, true);
+                    let alone = iamf_plane_with(img.as_raw(), w, h, r, 3.0, false);
+                    assert_eq!(blocks, alone, "{w}x{h} window {max_window}");
+                }
+            }
+        }
+        // Another integer k^2 (k = 2), and a k whose square is not an integer (no blocks).
+        let img = &test_planes(80, 12, 65)[0];
+        for k in [2.0, 2.5] {
+            assert_eq!(
+                iamf_plane_with(img.as_raw(), 80, 12, 3, k, true),
+                iamf_plane_with(img.as_raw(), 80, 12, 3, k, false),
+                "k {k}"
+            );
+        }
+        assert_eq!(block_k2(3, 6.25), None);
+        assert_eq!(block_k2(4, 9.0), None);
+    }
+
+    #[test]
+    fn sorting_networks_sort() {
+        // The 0-1 principle: a network that sorts every 0-1 input sorts every input.
+        for n in [8, 16] {
+            let net = sorting_network(n);
+            for bits in 0u32..1 << n {
+                let mut v: Vec<u8> = (0..n).map(|i| (bits >> i & 1) as u8).collect();
+                for &(i, j) in &net {
+                    if v[i] > v[j] {
+                        v.swap(i, j);
+                    }
+                }
+                assert!(v.windows(2).all(|p| p[0] <= p[1]), "n {n} input {bits:b}");
+            }
+        }
+        // 24 values: 2^24 inputs are too many here; random ones and every 0-1 input with at
+        // most three ones or three zeros.
+        let net = sorting_network(24);
+        let sorts = |mut v: Vec<u8>| {
+            for &(i, j) in &net {
+                if v[i] > v[j] {
+                    v.swap(i, j);
+                }
+            }
+            v.windows(2).all(|p| p[0] <= p[1])
+        };
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(66);
+        for _ in 0..20_000 {
+            assert!(sorts(
+                (0..24).map(|_| rng.random_range(0..=255u8)).collect()
+            ));
+        }
+        for a in 0..24 {
+            for b in a..24 {
+                for c in b..24 {
+                    let ones: Vec<u8> = (0..24)
+                        .map(|i| u8::from(i == a || i == b || i == c))
+                        .collect();
+                    assert!(sorts(ones.clone()));
+                    assert!(sorts(ones.iter().map(|v| 1 - v).collect()));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn avx2_blocks_equal_the_baseline_blocks() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: only the baseline blocks run here");
+            return;
+        }
+        let networks = Networks::new();
+        for img in test_planes(40, 9, 67) {
+            let padded = replicate_borders(img.as_raw(), 40, 9, 3);
+            let pw = 46;
+            let offsets: Vec<Vec<isize>> = (0..=3)
+                .map(|r| {
+                    ring_offsets(r)
+                        .map(|(dx, dy)| dy * pw as isize + dx)
+                        .collect()
+                })
+                .collect();
+            for (y, x) in [(0, 0), (4, 3), (8, 8)] {
+                let c = (y + 3) * pw + x + 3;
+                let key = |d: &[Decision; LANES]| -> Vec<(u8, usize)> {
+                    d.iter()
+                        .map(|d| match d {
+                            Decision::Keep(v) => (*v, 0),
+                            Decision::Median(r) => (0, *r),
+                        })
+                        .collect()
+                };
+                let base = block_decide(&padded, c, &offsets, 3, 9, &networks);
+                // SAFETY: AVX2 detected above.
+                let wide = unsafe { block_decide_avx2(&padded, c, &offsets, 3, 9, &networks) };
+                assert_eq!(key(&base), key(&wide), "block at ({x}, {y})");
+            }
         }
     }
 
