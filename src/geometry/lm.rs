@@ -58,7 +58,7 @@ impl RotationPrior {
         j
     }
 
-    fn information(&self) -> Matrix3<f64> {
+    pub(crate) fn information(&self) -> Matrix3<f64> {
         self.cov_rad2.try_inverse().unwrap_or_else(Matrix3::zeros)
     }
 

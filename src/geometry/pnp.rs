@@ -50,7 +50,7 @@ use rand::Rng;
 
 use super::consensus::{LoopSettings, classify, consensus};
 use super::horn::absolute_orientation;
-use super::lm::{Termination, huber_loss, huber_weight};
+use super::lm::{RotationPrior, Termination, huber_loss, huber_weight};
 use super::ransac::RansacError;
 use super::se3;
 use super::so3::hat;
@@ -309,23 +309,67 @@ pub struct PnpReport {
     pub termination: Termination,
 }
 
-fn cost(pose: &Isometry3<f64>, cs: &[PnpCorrespondence], huber: Option<f64>) -> f64 {
+/// A prior on the rotation of `cam_from_world` (the gyro's, in the monocular path), weighed
+/// against the reprojection errors as if each were `N(0, sigma_obs² I)`: the cost gains
+/// `sigma_obs² eᵀ Σ⁻¹ e`, `e = Log(R_pᵀ R)` the prior's residual ([`RotationPrior`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PnpRotationPrior {
+    pub prior: RotationPrior,
+    /// The observations' standard deviation (normalised units).
+    pub sigma_obs: f64,
+}
+
+impl PnpRotationPrior {
+    fn information(&self) -> Matrix3<f64> {
+        self.prior.information() * (self.sigma_obs * self.sigma_obs)
+    }
+
+    fn cost(&self, pose: &Isometry3<f64>) -> f64 {
+        let e = self.prior.residual(pose);
+        (e.transpose() * self.information() * e)[(0, 0)]
+    }
+
+    /// `de / dxi` in this module's tangent `xi = (rho, phi)` ([`RotationPrior::jacobian`] is
+    /// in `(w, dt)`; both perturb the rotation on the left, `R <- Exp(phi) R`).
+    fn jacobian(&self, pose: &Isometry3<f64>) -> SMatrix<f64, 3, 6> {
+        let lm = self.prior.jacobian(pose);
+        let mut j = SMatrix::<f64, 3, 6>::zeros();
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&lm.fixed_view::<3, 3>(0, 0));
+        j
+    }
+}
+
+fn cost(
+    pose: &Isometry3<f64>,
+    cs: &[PnpCorrespondence],
+    huber: Option<f64>,
+    prior: Option<&PnpRotationPrior>,
+) -> f64 {
     cs.iter()
         .map(|c| {
             reprojection_residual(pose, c)
                 .map_or(f64::INFINITY, |r| huber_loss(r.norm_squared(), huber))
         })
-        .sum()
+        .sum::<f64>()
+        + prior.map_or(0.0, |p| p.cost(pose))
 }
 
-/// The Gauss-Newton normal equations `(Jᵀ W J, Jᵀ W r)` at `pose`, Huber-weighted.
+/// The Gauss-Newton normal equations `(Jᵀ W J, Jᵀ W r)` at `pose`, Huber-weighted, with the
+/// prior's terms.
 fn normal_equations(
     pose: &Isometry3<f64>,
     cs: &[PnpCorrespondence],
     huber: Option<f64>,
+    prior: Option<&PnpRotationPrior>,
 ) -> (Matrix6<f64>, Vector6<f64>) {
     let mut h = Matrix6::zeros();
     let mut g = Vector6::zeros();
+    if let Some(p) = prior {
+        let (j, e, info) = (p.jacobian(pose), p.prior.residual(pose), p.information());
+        h += j.transpose() * info * j;
+        g += j.transpose() * info * e;
+    }
     for c in cs {
         let Some(r) = reprojection_residual(pose, c) else {
             continue;
@@ -364,6 +408,16 @@ pub fn refine_pnp(
     correspondences: &[PnpCorrespondence],
     params: &PnpLmParams,
 ) -> PnpReport {
+    refine_pnp_with_prior(initial, correspondences, params, None)
+}
+
+/// [`refine_pnp`] with an optional prior on the rotation ([`PnpRotationPrior`]) in the cost.
+pub fn refine_pnp_with_prior(
+    initial: &Isometry3<f64>,
+    correspondences: &[PnpCorrespondence],
+    params: &PnpLmParams,
+    prior: Option<&PnpRotationPrior>,
+) -> PnpReport {
     let report = |pose, c0, c, iterations, termination| PnpReport {
         cam_from_world: pose,
         initial_cost: c0,
@@ -375,11 +429,11 @@ pub fn refine_pnp(
     if correspondences.is_empty() {
         return report(pose, 0.0, 0.0, 0, Termination::Empty);
     }
-    let c0 = cost(&pose, correspondences, params.huber);
+    let c0 = cost(&pose, correspondences, params.huber, prior);
     let mut c = c0;
     let mut lambda = params.initial_lambda;
     for it in 0..params.max_iterations {
-        let (h, g) = normal_equations(&pose, correspondences, params.huber);
+        let (h, g) = normal_equations(&pose, correspondences, params.huber, prior);
         let mut improved = false;
         while lambda < 1e12 {
             let mut damped = h;
@@ -391,7 +445,7 @@ pub fn refine_pnp(
                 continue;
             };
             let candidate = se3::exp(&step) * pose;
-            let cc = cost(&candidate, correspondences, params.huber);
+            let cc = cost(&candidate, correspondences, params.huber, prior);
             if cc < c {
                 let rel = (c - cc) / c.max(1e-300);
                 (pose, c) = (candidate, cc);
@@ -500,6 +554,20 @@ pub fn ransac_pnp(
     params: &PnpParams,
     rng: &mut impl Rng,
 ) -> Result<PnpFit, RansacError> {
+    ransac_pnp_with_prior(correspondences, params, None, rng)
+}
+
+/// [`ransac_pnp`] whose final refinement (on the inliers) has the rotation prior `prior` in
+/// its cost; the hypotheses and their refinements are the images' alone.
+///
+/// # Errors
+/// As [`ransac_pnp`].
+pub fn ransac_pnp_with_prior(
+    correspondences: &[PnpCorrespondence],
+    params: &PnpParams,
+    prior: Option<&PnpRotationPrior>,
+    rng: &mut impl Rng,
+) -> Result<PnpFit, RansacError> {
     let threshold2 = params.threshold * params.threshold;
     let settings = LoopSettings {
         confidence: params.confidence,
@@ -524,7 +592,7 @@ pub fn ransac_pnp(
         .filter(|(_, f)| **f)
         .map(|(c, _)| *c)
         .collect();
-    let refinement = refine_pnp(&fit.model, &inliers, &params.lm);
+    let refinement = refine_pnp_with_prior(&fit.model, &inliers, &params.lm, prior);
     let (flags, count, _) = classify(
         &refinement.cam_from_world,
         correspondences,
@@ -663,6 +731,77 @@ mod tests {
                 );
             }
         }
+    }
+
+    fn rotation_prior(rotation: nalgebra::UnitQuaternion<f64>, sigma: f64) -> PnpRotationPrior {
+        PnpRotationPrior {
+            prior: RotationPrior {
+                rotation,
+                cov_rad2: Matrix3::from_diagonal(&Vector3::new(1.0, 2.0, 0.5)) * (sigma * sigma),
+            },
+            sigma_obs: 1e-3,
+        }
+    }
+
+    #[test]
+    fn rotation_prior_gradient_matches_central_differences() {
+        // Without the Huber loss the cost is sum |r|² + prior: its gradient is 2 Jᵀ W r.
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        for _ in 0..10 {
+            let pose = random_pose(&mut rng);
+            let mut cs: Vec<_> = (0..8).map(|_| visible_point(&pose, &mut rng)).collect();
+            for c in &mut cs {
+                c.observed += Vector2::new(0.004, -0.003);
+            }
+            let off = se3::exp(&Vector6::new(0.0, 0.0, 0.0, 0.02, -0.01, 0.03));
+            let prior = rotation_prior((off * pose).rotation, 0.01);
+            let (_, g) = normal_equations(&pose, &cs, None, Some(&prior));
+            let h = 1e-6;
+            for k in 0..6 {
+                let mut d = Vector6::zeros();
+                d[k] = h;
+                let plus = cost(&(se3::exp(&d) * pose), &cs, None, Some(&prior));
+                let minus = cost(&(se3::exp(&-d) * pose), &cs, None, Some(&prior));
+                let numeric = (plus - minus) / (2.0 * h);
+                let rel = (numeric - 2.0 * g[k]).abs() / (2.0 * g[k]).abs().max(1e-6);
+                assert!(
+                    rel < 1e-5,
+                    "component {k}: {numeric} vs {} ({rel})",
+                    2.0 * g[k]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_rotation_prior_pulls_a_weak_fit_towards_it() {
+        // Four points close together: the rotation and the translation trade off in the image,
+        // so noise moves the rotation; a tight prior at the true rotation holds it, a prior off
+        // by 0.01 rad with a loose covariance barely moves it.
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let truth = random_pose(&mut rng);
+        let mut cs: Vec<_> = (0..6).map(|_| visible_point(&truth, &mut rng)).collect();
+        for c in &mut cs {
+            c.observed +=
+                Vector2::new(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01));
+        }
+        let params = PnpLmParams::default();
+        let free = refine_pnp(&truth, &cs, &params).cam_from_world;
+        let tight = rotation_prior(truth.rotation, 1e-5);
+        let held = refine_pnp_with_prior(&truth, &cs, &params, Some(&tight)).cam_from_world;
+        let (free_dr, _) = pose_error(&free, &truth);
+        let (held_dr, _) = pose_error(&held, &truth);
+        assert!(free_dr > 1e-3, "{free_dr}");
+        assert!(held_dr < 1e-4, "{held_dr} (free {free_dr})");
+        let off = se3::exp(&Vector6::new(0.0, 0.0, 0.0, 0.01, 0.0, 0.0)) * truth;
+        let loose = rotation_prior(off.rotation, 10.0);
+        let barely = refine_pnp_with_prior(&truth, &cs, &params, Some(&loose)).cam_from_world;
+        assert!(barely.rotation.angle_to(&free.rotation) < 1e-4);
+        // `refine_pnp` is the prior-free refinement.
+        assert_eq!(
+            refine_pnp_with_prior(&truth, &cs, &params, None).cam_from_world,
+            free
+        );
     }
 
     #[test]

@@ -119,6 +119,9 @@ pub struct Summary {
     /// Lost frames a monocular run found again against its last keyframe.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub relocalisations: Option<usize>,
+    /// Keyframes a monocular run culled as redundant (`keyframes` counts those it kept).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub keyframes_culled: Option<usize>,
     /// Why a monocular run that never initialised did not (its last attempt's reason, or that
     /// no attempt was made).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -235,6 +238,7 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
         camera: None,
         maps: None,
         relocalisations: None,
+        keyframes_culled: None,
         not_initialised: None,
         inertial,
         gyro_bias_rad_s: vo.gyro_bias_rad_s().map(|b| [b.x, b.y, b.z]),

@@ -62,13 +62,14 @@ pub(super) fn run(
         mode: inputs.mode,
         enhance: config.enhance,
         initialization_frame: vo.initialization_frame,
-        keyframes: vo.keyframes,
+        keyframes: vo.keyframes - vo.keyframes_culled,
         tracking_lost_frames: lost_frames(&vo.statuses),
         map_points: vo.map_points(),
         mean_matches: mean_matches(&vo.statuses),
         camera: Some(camera),
         maps: Some(vo.maps_started),
         relocalisations: Some(vo.relocalisations),
+        keyframes_culled: Some(vo.keyframes_culled),
         not_initialised: vo.initialization_frame.is_none().then(|| {
             vo.last_init_failure
                 .clone()

@@ -31,6 +31,9 @@ pub struct FeatureTrack {
 pub struct MonoKeyframe {
     pub t_ns: i64,
     pub cam_from_world: Isometry3<f64>,
+    /// Culled as redundant ([`MonoMap::cull_redundant_keyframes`]): its observations are gone,
+    /// it leaves the local window, and its pose is no longer adjusted.
+    pub redundant: bool,
 }
 
 /// A triangulated point and the keyframes that see it.
@@ -56,11 +59,80 @@ impl MonoMap {
         self.points.iter().filter(|p| !p.bad).count()
     }
 
+    /// Keyframes that are not culled as redundant.
+    pub fn live_keyframes(&self) -> usize {
+        self.keyframes.iter().filter(|k| !k.redundant).count()
+    }
+
+    /// The local window: the last `window` (at least 3) keyframes that are not redundant,
+    /// oldest first.
+    fn window(&self, window: usize) -> Vec<usize> {
+        let mut w: Vec<usize> = (0..self.keyframes.len())
+            .rev()
+            .filter(|&k| !self.keyframes[k].redundant)
+            .take(window.max(3))
+            .collect();
+        w.reverse();
+        w
+    }
+
+    /// Cull the window's redundant keyframes, as ORB-SLAM's local mapping does: a keyframe
+    /// (neither of the window's two fixed ones nor the newest two) whose live points are, for
+    /// at least `params.redundant_share` of them, seen by `params.redundant_views` other
+    /// keyframes that are not redundant. A keyframe some track still waits in (`births`: born
+    /// there, not yet triangulated) is kept, since that track's first view is its pose. A
+    /// culled keyframe's observations leave its points; points left with fewer than two are
+    /// culled. The number of keyframes and of points culled.
+    pub fn cull_redundant_keyframes(
+        &mut self,
+        births: &[usize],
+        params: &MonoParams,
+    ) -> (usize, usize) {
+        let window = self.window(params.window);
+        if window.len() <= FIXED_IN_WINDOW + 2 {
+            return (0, 0);
+        }
+        let (mut keyframes, mut points) = (0, 0);
+        for &c in &window[FIXED_IN_WINDOW..window.len() - 2] {
+            if births.contains(&c) {
+                continue;
+            }
+            let (mut seen, mut covered) = (0usize, 0usize);
+            for p in self.points.iter().filter(|p| !p.bad) {
+                if !p.observations.iter().any(|o| o.0 == c) {
+                    continue;
+                }
+                seen += 1;
+                let others = p
+                    .observations
+                    .iter()
+                    .filter(|o| o.0 != c && !self.keyframes[o.0].redundant)
+                    .count();
+                covered += usize::from(others >= params.redundant_views);
+            }
+            if seen == 0 || (covered as f64) < params.redundant_share * seen as f64 {
+                continue;
+            }
+            self.keyframes[c].redundant = true;
+            keyframes += 1;
+            for p in self.points.iter_mut().filter(|p| !p.bad) {
+                let before = p.observations.len();
+                p.observations.retain(|o| o.0 != c);
+                if p.observations.len() < before && p.observations.len() < 2 {
+                    p.bad = true;
+                    points += 1;
+                }
+            }
+        }
+        (keyframes, points)
+    }
+
     /// Add a keyframe; its index.
     pub fn add_keyframe(&mut self, t_ns: i64, cam_from_world: Isometry3<f64>) -> usize {
         self.keyframes.push(MonoKeyframe {
             t_ns,
             cam_from_world,
+            redundant: false,
         });
         self.keyframes.len() - 1
     }
@@ -114,8 +186,9 @@ impl MonoMap {
         added
     }
 
-    /// The local bundle adjustment over the last `params.window` keyframes and the points they
-    /// see (at least two of their observations in the window), the oldest two keyframes of the
+    /// The local bundle adjustment over the last `params.window` keyframes that are not
+    /// redundant and the points they see (at least two of their observations in the window),
+    /// the oldest two keyframes of the
     /// window fixed (a monocular window's gauge: position, orientation and scale) and so are the
     /// older keyframes that see those points (their observations hold the points); then every
     /// observation left with a residual above `params.cull_px` is dropped and points seen fewer
@@ -124,9 +197,8 @@ impl MonoMap {
         &mut self,
         params: &MonoParams,
     ) -> (crate::odometry::bundle::BundleReport, usize) {
-        let n = self.keyframes.len();
-        let first = n.saturating_sub(params.window.max(3));
-        let in_window = |k: usize| k >= first;
+        let window = self.window(params.window);
+        let in_window = |k: usize| window.binary_search(&k).is_ok();
         let point_ids: Vec<usize> = self
             .points
             .iter()
@@ -138,8 +210,8 @@ impl MonoMap {
             .collect();
         // The window's keyframes, then (fixed) the older ones that see its points.
         let mut slot: std::collections::BTreeMap<usize, usize> =
-            (first..n).map(|k| (k, k - first)).collect();
-        let mut poses: Vec<usize> = (first..n).collect();
+            window.iter().enumerate().map(|(i, &k)| (k, i)).collect();
+        let mut poses: Vec<usize> = window.clone();
         for &i in &point_ids {
             for &(k, _) in &self.points[i].observations {
                 if let std::collections::btree_map::Entry::Vacant(e) = slot.entry(k) {
@@ -153,7 +225,9 @@ impl MonoMap {
                 .iter()
                 .map(|&k| self.keyframes[k].cam_from_world)
                 .collect(),
-            fixed: poses.iter().map(|&k| k < first + FIXED_IN_WINDOW).collect(),
+            fixed: (0..poses.len())
+                .map(|i| i < FIXED_IN_WINDOW || i >= window.len())
+                .collect(),
             points_in_world: point_ids
                 .iter()
                 .map(|&i| self.points[i].p_in_world)
@@ -198,5 +272,82 @@ impl MonoMap {
             }
         }
         (report, culled)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` keyframes one step apart and `points` points, point `i` seen by the keyframes
+    /// `seen(i)`.
+    fn map(n: usize, points: usize, seen: impl Fn(usize) -> Vec<usize>) -> MonoMap {
+        let mut m = MonoMap::default();
+        for k in 0..n {
+            m.add_keyframe(k as i64, Isometry3::translation(0.1 * k as f64, 0.0, 0.0));
+        }
+        for i in 0..points {
+            let obs = seen(i)
+                .into_iter()
+                .map(|k| (k, Vector2::new(0.01 * i as f64, 0.0)))
+                .collect();
+            m.add_point(Vector3::new(0.0, 0.0, 2.0), obs);
+        }
+        m
+    }
+
+    #[test]
+    fn keyframes_whose_points_others_see_are_culled() {
+        let params = MonoParams::default();
+        // Every point seen by all 8 keyframes: the four between the fixed two and the newest
+        // two are candidates, and each is redundant while three others still see its points.
+        let mut m = map(8, 20, |_| (0..8).collect());
+        let (kf, pts) = m.cull_redundant_keyframes(&[], &params);
+        assert_eq!((kf, pts), (4, 0));
+        assert_eq!(m.live_keyframes(), 4);
+        assert!(m.points.iter().all(|p| p.observations.len() == 4));
+        assert!((2..6).all(|k| m.keyframes[k].redundant));
+        // The window now skips them: the next culling finds nothing to take.
+        assert_eq!(m.window(8), vec![0, 1, 6, 7]);
+        assert_eq!(m.cull_redundant_keyframes(&[], &params), (0, 0));
+    }
+
+    #[test]
+    fn keyframes_with_their_own_points_or_waiting_tracks_stay() {
+        let params = MonoParams::default();
+        // Half of keyframe 3's points are seen only by it and keyframe 4: not redundant.
+        let mut m = map(
+            8,
+            20,
+            |i| if i < 10 { vec![3, 4] } else { (0..8).collect() },
+        );
+        let (kf, _) = m.cull_redundant_keyframes(&[3], &params);
+        // 2, 4 and 5 go (4's own points are seen by 3 alone: 10 of 20 are covered, it stays)...
+        assert!(!m.keyframes[3].redundant, "a track waits in keyframe 3");
+        assert!(!m.keyframes[4].redundant);
+        assert_eq!(kf, 2);
+        assert!(m.keyframes[2].redundant && m.keyframes[5].redundant);
+        // ... and without the waiting track keyframe 3 stays for its own points too.
+        let mut m = map(
+            8,
+            20,
+            |i| if i < 10 { vec![3, 4] } else { (0..8).collect() },
+        );
+        m.cull_redundant_keyframes(&[], &params);
+        assert!(!m.keyframes[3].redundant && !m.keyframes[4].redundant);
+    }
+
+    #[test]
+    fn a_point_left_with_one_view_is_culled() {
+        let params = MonoParams {
+            redundant_share: 0.5,
+            ..MonoParams::default()
+        };
+        // Point 0 is seen by keyframes 2 and 3 only; the other 3 points by all: keyframe 2 is
+        // redundant (3 of 4 points covered), and point 0 keeps one view.
+        let mut m = map(8, 4, |i| if i == 0 { vec![2, 3] } else { (0..8).collect() });
+        let (kf, pts) = m.cull_redundant_keyframes(&[], &params);
+        assert!(m.keyframes[2].redundant);
+        assert!(kf >= 1 && pts == 1 && m.points[0].bad);
     }
 }

@@ -23,8 +23,9 @@
 //!    There, the tracks with a point add an observation, the others are triangulated between
 //!    the keyframe they were born in and this one (parallax and reprojection checks), the local
 //!    bundle adjustment runs over the last [`MonoParams::window`] keyframes (the oldest two
-//!    fixed: the gauge), points that no longer fit are culled, and new corners are detected
-//!    away from the live tracks.
+//!    fixed: the gauge), points that no longer fit are culled, redundant keyframes are culled
+//!    ([`MonoMap::cull_redundant_keyframes`]: ORB-SLAM's rule, 90 % of a keyframe's points
+//!    seen by three other keyframes), and new corners are detected away from the live tracks.
 //! 5. **Lost and relocalised**: a frame with too few inliers is looked for against the last
 //!    keyframe (`MonoOdometry::relocalise`): its points tracked by KLT from the keyframe's
 //!    image, each guessed where the predicted pose (constant velocity in SE(3), the rotation
@@ -38,8 +39,11 @@
 //!    built yet). ORB descriptors were tried for this and matched too poorly on the reef's sand
 //!    (see `benches/runs/2026-12-20-mono.md`).
 //!
-//! The gyro (when the recording has one) predicts each frame's rotation, and the vision
-//! rotations between keyframes teach its bias, as in the stereo path. The scale stays unknown:
+//! The gyro (when the recording has one) predicts each frame's rotation, is a prior on it in
+//! the PnP's final refinement (the rotation since the last keyframe on top of the keyframe's,
+//! weighed by the gyro's covariance against observations of [`MonoParams::sigma_px`]:
+//! [`crate::geometry::pnp::PnpRotationPrior`]), and the vision rotations between keyframes
+//! teach its bias, as in the stereo path. The scale stays unknown:
 //! the trajectory is scored after a Sim(3) alignment.
 
 pub mod map;
@@ -51,7 +55,10 @@ use rand::rngs::ChaCha8Rng;
 
 use super::bundle::BundleParams;
 use super::{FrameStatus, PoseSource, StageMs};
-use crate::geometry::pnp::{PnpCorrespondence, PnpFit, PnpParams, ransac_pnp};
+use crate::geometry::lm::RotationPrior;
+use crate::geometry::pnp::{
+    PnpCorrespondence, PnpFit, PnpParams, PnpRotationPrior, ransac_pnp, ransac_pnp_with_prior,
+};
 use crate::geometry::two_view::{Correspondence, InitParams, PointLimits, initialize};
 use crate::imu::InertialAid;
 use crate::io::tum::StampedPose;
@@ -79,6 +86,10 @@ pub struct MonoParams {
     pub cull_px: f64,
     /// Keyframes in the local bundle adjustment.
     pub window: usize,
+    /// A keyframe is redundant when this share of its points...
+    pub redundant_share: f64,
+    /// ... is seen by at least this many other keyframes (ORB-SLAM: 90 %, 3).
+    pub redundant_views: usize,
     /// A frame becomes a keyframe when its inliers fall below this fraction of the last
     /// keyframe's...
     pub keyframe_ratio: f64,
@@ -120,6 +131,8 @@ impl Default for MonoParams {
             sigma_px: 1.0,
             cull_px: 4.0,
             window: 8,
+            redundant_share: 0.9,
+            redundant_views: 3,
             keyframe_ratio: 0.8,
             min_tracks: 250,
             max_keyframe_gap: 10,
@@ -196,6 +209,8 @@ pub struct MonoOdometry {
     pub initialization_frame: Option<usize>,
     pub maps_started: usize,
     pub keyframes: usize,
+    /// Keyframes culled as redundant (of `keyframes`).
+    pub keyframes_culled: usize,
     pub stage_ms: StageMs,
     pub statuses: Vec<FrameStatus>,
     /// `world_from_body` of every frame with a pose (from the first initialisation on).
@@ -236,6 +251,7 @@ impl MonoOdometry {
             initialization_frame: None,
             maps_started: 0,
             keyframes: 0,
+            keyframes_culled: 0,
             stage_ms: StageMs::default(),
             statuses: Vec::new(),
             body_poses: Vec::new(),
@@ -506,6 +522,30 @@ impl MonoOdometry {
         step * last
     }
 
+    /// The gyro's prior on the rotation of `cam_from_world` at `t_ns`: the rotation since the
+    /// last keyframe on top of the keyframe's, with the gyro's covariance (its noise and the
+    /// bias's uncertainty) turned into the camera frame and onto the prior's right perturbation.
+    /// Weighed against observations of [`MonoParams::sigma_px`].
+    fn rotation_prior(&self, t_ns: i64) -> Option<PnpRotationPrior> {
+        let kf = self.map.keyframes.last()?;
+        let r = self.inertial.as_ref()?.body_rotation(kf.t_ns, t_ns).ok()?;
+        let q = self.body_from_cam.rotation;
+        // cam_kf_from_cam = R Exp(e_c), e_c in the camera frame.
+        let kf_from_cam = q.inverse() * r.body0_from_body1 * q;
+        let a = q.inverse().to_rotation_matrix().into_inner();
+        let cov_cam = a * r.cov_rad2 * a.transpose();
+        // cam_from_world = Exp(-e_c) R_p = R_p Exp(-R_pᵀ e_c).
+        let rotation = kf_from_cam.inverse() * kf.cam_from_world.rotation;
+        let b = rotation.inverse().to_rotation_matrix().into_inner();
+        Some(PnpRotationPrior {
+            prior: RotationPrior {
+                rotation,
+                cov_rad2: b * cov_cam * b.transpose(),
+            },
+            sigma_obs: self.params.sigma_px / self.params.focal_px,
+        })
+    }
+
     /// Record a frame's pose (`cam_from_world`) in the trajectory and the motion model.
     fn record_pose(&mut self, t_ns: i64, cam_from_world: Isometry3<f64>) {
         self.before_last = self.last;
@@ -543,9 +583,15 @@ impl MonoOdometry {
             .collect();
         status.correspondences = with_point.len();
         let correspondences: Vec<PnpCorrespondence> = with_point.iter().map(|(_, c)| *c).collect();
-        let fit = ransac_pnp(&correspondences, &self.params.pnp, &mut self.rng)
-            .ok()
-            .filter(|f| f.inlier_count >= self.params.min_inliers);
+        let prior = self.rotation_prior(t_ns);
+        let fit = ransac_pnp_with_prior(
+            &correspondences,
+            &self.params.pnp,
+            prior.as_ref(),
+            &mut self.rng,
+        )
+        .ok()
+        .filter(|f| f.inlier_count >= self.params.min_inliers);
         let relocalised = fit.is_none();
         let Some(fit) = fit.or_else(|| self.relocalise(pyramid, &predicted)) else {
             status.lost = true;
@@ -607,6 +653,14 @@ impl MonoOdometry {
         let kf = self.map.add_keyframe(t_ns, cam_from_world);
         self.map.extend(kf, &mut self.tracks, &self.params);
         self.map.local_bundle_adjustment(&self.params);
+        let births: Vec<usize> = self
+            .tracks
+            .iter()
+            .filter(|t| t.point.is_none())
+            .filter_map(|t| t.birth.map(|b| b.0))
+            .collect();
+        let (culled, _) = self.map.cull_redundant_keyframes(&births, &self.params);
+        self.keyframes_culled += culled;
         for t in &mut self.tracks {
             if t.point.is_some_and(|p| self.map.points[p].bad) {
                 t.point = None;
