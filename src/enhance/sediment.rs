@@ -514,7 +514,6 @@ fn iamf_plane_with(
 ) -> Vec<u8> {
     let k2 = k_sigma * k_sigma;
     let block_k2 = block_k2(max_r, k2).filter(|_| blocks);
-    let networks = Networks::new();
     // Every window is read from the padded plane, so that none needs a clamped read.
     let padded = replicate_borders(px, w, h, max_r);
     let pw = w + 2 * max_r;
@@ -526,9 +525,16 @@ fn iamf_plane_with(
                 .collect()
         })
         .collect();
+    let blocks = block_k2.map(|k2| Blocks {
+        px: &padded,
+        offsets: &offsets,
+        max_r,
+        k2,
+        networks: Networks::new(),
+    });
     // The last block of a row ends at its last pixel (it may overlap the one before it, whose
     // pixels it decides again, the same way).
-    let last_block = block_k2.and(w.checked_sub(LANES));
+    let last_block = w.checked_sub(LANES);
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w.max(1))
         .enumerate()
@@ -559,19 +565,12 @@ fn iamf_plane_with(
                     }
                 }
             };
-            match (block_k2, last_block) {
-                (Some(k2i), Some(last)) => {
+            match (&blocks, last_block) {
+                (Some(b), Some(last)) => {
                     let mut x = 0;
                     while x < w {
                         let x0 = x.min(last);
-                        let decided = block_decide_dispatch(
-                            &padded,
-                            centre(x0),
-                            &offsets,
-                            max_r,
-                            k2i,
-                            &networks,
-                        );
+                        let decided = block_decide_dispatch(b, centre(x0));
                         for (l, d) in decided.into_iter().enumerate().skip(x - x0) {
                             row[x0 + l] = apply(x0 + l, d);
                         }
@@ -621,6 +620,16 @@ fn sorting_network(n: usize) -> Vec<(usize, usize)> {
 
 /// The sorting networks of the block path's rings (8, 16 and 24 values).
 struct Networks([Vec<(usize, usize)>; BLOCK_MAX_RADIUS]);
+
+/// What the block path reads: the padded plane, its rings' offsets, the largest radius, the
+/// integer `k²`, and the rings' sorting networks.
+struct Blocks<'a> {
+    px: &'a [u8],
+    offsets: &'a [Vec<isize>],
+    max_r: usize,
+    k2: i32,
+    networks: Networks,
+}
 
 impl Networks {
     fn new() -> Self {
@@ -781,14 +790,14 @@ fn block_ring<const LEN: usize>(
 /// The IAMF decisions of the [`LANES`] pixels from `centre` on (all at least `max_r` from
 /// every border).
 #[inline(always)]
-fn block_decide(
-    px: &[u8],
-    centre: usize,
-    offsets: &[Vec<isize>],
-    max_r: usize,
-    k2: i32,
-    networks: &Networks,
-) -> [Decision; LANES] {
+fn block_decide(b: &Blocks, centre: usize) -> [Decision; LANES] {
+    let Blocks {
+        px,
+        offsets,
+        max_r,
+        k2,
+        ref networks,
+    } = *b;
     let mut st = BlockState {
         n: [0; LANES],
         s1: [0; LANES],
@@ -829,35 +838,21 @@ fn block_decide(
 }
 
 /// [`block_decide`], built for AVX2 where the CPU has it.
-fn block_decide_dispatch(
-    px: &[u8],
-    centre: usize,
-    offsets: &[Vec<isize>],
-    max_r: usize,
-    k2: i32,
-    networks: &Networks,
-) -> [Decision; LANES] {
+fn block_decide_dispatch(b: &Blocks, centre: usize) -> [Decision; LANES] {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: `block_decide_avx2` needs only AVX2, detected just above.
-            return unsafe { block_decide_avx2(px, centre, offsets, max_r, k2, networks) };
+            return unsafe { block_decide_avx2(b, centre) };
         }
     }
-    block_decide(px, centre, offsets, max_r, k2, networks)
+    block_decide(b, centre)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn block_decide_avx2(
-    px: &[u8],
-    centre: usize,
-    offsets: &[Vec<isize>],
-    max_r: usize,
-    k2: i32,
-    networks: &Networks,
-) -> [Decision; LANES] {
-    block_decide(px, centre, offsets, max_r, k2, networks)
+fn block_decide_avx2(b: &Blocks, centre: usize) -> [Decision; LANES] {
+    block_decide(b, centre)
 }
 
 /// The improved adaptive median filter on every frame, per channel (module docs); 8-bit gray
@@ -1149,7 +1144,6 @@ mod tests {
             eprintln!("no AVX2 on this CPU: only the baseline blocks run here");
             return;
         }
-        let networks = Networks::new();
         for img in test_planes(40, 9, 67) {
             let padded = replicate_borders(img.as_raw(), 40, 9, 3);
             let pw = 46;
@@ -1170,9 +1164,16 @@ mod tests {
                         })
                         .collect()
                 };
-                let base = block_decide(&padded, c, &offsets, 3, 9, &networks);
+                let b = Blocks {
+                    px: &padded,
+                    offsets: &offsets,
+                    max_r: 3,
+                    k2: 9,
+                    networks: Networks::new(),
+                };
+                let base = block_decide(&b, c);
                 // SAFETY: AVX2 detected above.
-                let wide = unsafe { block_decide_avx2(&padded, c, &offsets, 3, 9, &networks) };
+                let wide = unsafe { block_decide_avx2(&b, c) };
                 assert_eq!(key(&base), key(&wide), "block at ({x}, {y})");
             }
         }
