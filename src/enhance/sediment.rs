@@ -654,6 +654,12 @@ fn blend(mask: i32, a: i32, b: i32) -> i32 {
     b ^ ((a ^ b) & mask)
 }
 
+/// [`blend`] in `i16`.
+#[inline(always)]
+fn blend16(mask: i16, a: i16, b: i16) -> i16 {
+    b ^ ((a ^ b) & mask)
+}
+
 /// Sort each lane of `v` by a sorting network.
 #[inline(always)]
 fn sort_lanes<const LEN: usize>(v: &mut [[u8; LANES]; LEN], network: &[(usize, usize)]) {
@@ -743,18 +749,21 @@ fn block_ring<const LEN: usize>(
     }
     let mut sorted = *ring;
     sort_lanes(&mut sorted, network);
-    let (mut tn, mut t1, mut t2) = (st.n, st.s1, st.s2);
-    let (mut kn, mut k1, mut kq) = (st.n, st.s1, st.s2);
+    // Counts and sums in `i16` (at most 48 values of at most 255: |n v - S| <= 12240 and
+    // |m b - a| <= 24225), sums of squares and the Pauta test's products in `i32`.
+    let narrow = |v: &[i32; LANES]| -> [i16; LANES] { std::array::from_fn(|l| v[l] as i16) };
+    let (mut tn, mut t1, mut t2) = (narrow(&st.n), narrow(&st.s1), st.s2);
+    let (mut kn, mut k1, mut kq) = (tn, t1, t2);
     let mut lo = [0u8; LANES];
     for t in 0..LEN / 2 {
         let (vl, vh) = ends(&sorted, &lo, t);
         let mut take_low = [false; LANES];
         let mut tie = [false; LANES];
         for l in 0..LANES {
-            let (bl, bh) = (i32::from(vl[l]), i32::from(vh[l]));
+            let (bl, bh) = (i16::from(vl[l]), i16::from(vh[l]));
             let (dl, dh) = ((tn[l] * bl - t1[l]).abs(), (tn[l] * bh - t1[l]).abs());
             take_low[l] = dl >= dh;
-            tie[l] = dl == dh && bl != bh;
+            tie[l] = st.growing[l] && dl == dh && bl != bh;
         }
         if tie.iter().any(|&t| t) {
             for l in (0..LANES).filter(|&l| tie[l]) {
@@ -763,14 +772,16 @@ fn block_ring<const LEN: usize>(
             }
         }
         for l in 0..LANES {
-            let (bl, bh) = (i32::from(vl[l]), i32::from(vh[l]));
-            let b = blend(-i32::from(take_low[l]), bl, bh);
-            let (m, a, q) = (tn[l] - 1, t1[l] - b, t2[l] - b * b);
-            let dev = m * b - a;
-            let outlier = -i32::from(dev * dev > k2 * (m * q - a * a));
-            kn[l] = blend(outlier, m, kn[l]);
-            k1[l] = blend(outlier, a, k1[l]);
-            kq[l] = blend(outlier, q, kq[l]);
+            let (bl, bh) = (i16::from(vl[l]), i16::from(vh[l]));
+            let b = blend16(-i16::from(take_low[l]), bl, bh);
+            let (m, a) = (tn[l] - 1, t1[l] - b);
+            let q = t2[l] - i32::from(b) * i32::from(b);
+            let dev = i32::from(m * b - a);
+            let (m32, a32) = (i32::from(m), i32::from(a));
+            let outlier = dev * dev > k2 * (m32 * q - a32 * a32);
+            kn[l] = blend16(-i16::from(outlier), m, kn[l]);
+            k1[l] = blend16(-i16::from(outlier), a, k1[l]);
+            kq[l] = blend(-i32::from(outlier), q, kq[l]);
             lo[l] += u8::from(take_low[l]);
             (tn[l], t1[l], t2[l]) = (m, a, q);
         }
@@ -778,11 +789,11 @@ fn block_ring<const LEN: usize>(
     for l in 0..LANES {
         if st.growing[l] {
             // A clean border (the ESD flagged nothing) ends the growth at this radius.
-            if kn[l] == st.n[l] {
+            if i32::from(kn[l]) == st.n[l] {
                 st.growing[l] = false;
                 st.r_final[l] = r;
             }
-            (st.n[l], st.s1[l], st.s2[l]) = (kn[l], k1[l], kq[l]);
+            (st.n[l], st.s1[l], st.s2[l]) = (i32::from(kn[l]), i32::from(k1[l]), kq[l]);
         }
     }
 }
