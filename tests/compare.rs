@@ -5,23 +5,34 @@
 mod common;
 use common::{reefmap, simulate};
 
-#[test]
-fn compare_writes_one_row_per_run_and_the_plot() {
+/// `compare --json` with `args` on a dive simulated with `sim`: the temporary folder (the
+/// outputs in `cmp/`), and the printed JSON; the command must succeed.
+fn compare(sim: &[&str], args: &[&str]) -> (tempfile::TempDir, serde_json::Value) {
     let dir = tempfile::tempdir().unwrap();
     let dive = dir.path().join("dive");
-    simulate(&dive, &["--seconds", "3", "--fps", "15", "--seed", "3"]);
+    simulate(&dive, sim);
     let out = dir.path().join("cmp");
-    let o = reefmap(&[
+    let mut all = vec![
         "compare",
         dive.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
-        "--methods",
-        "none,clahe",
-        "--json",
-    ]);
+    ];
+    all.extend_from_slice(args);
+    all.push("--json");
+    let o = reefmap(&all);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let c = serde_json::from_slice(&o.stdout).unwrap();
+    (dir, c)
+}
+
+#[test]
+fn compare_writes_one_row_per_run_and_the_plot() {
+    let (dir, c) = compare(
+        &["--seconds", "3", "--fps", "15", "--seed", "3"],
+        &["--methods", "none,clahe"],
+    );
+    let out = dir.path().join("cmp");
     let runs = c["runs"].as_array().unwrap();
     let rows: Vec<(String, String, String)> = runs
         .iter()
@@ -78,24 +89,11 @@ fn compare_writes_one_row_per_run_and_the_plot() {
 
 #[test]
 fn a_failed_run_is_a_row_not_a_failed_command() {
-    let dir = tempfile::tempdir().unwrap();
-    let dive = dir.path().join("dive");
-    simulate(&dive, &["--seconds", "1", "--fps", "10", "--seed", "3"]);
-    let out = dir.path().join("cmp");
     // The rig has no camera 7: the monocular run fails, the stereo run does not.
-    let o = reefmap(&[
-        "compare",
-        dive.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--methods",
-        "none",
-        "--camera",
-        "7",
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (_dir, c) = compare(
+        &["--seconds", "1", "--fps", "10", "--seed", "3"],
+        &["--methods", "none", "--camera", "7"],
+    );
     let runs = c["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 2);
     assert!(

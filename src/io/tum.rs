@@ -15,6 +15,19 @@ pub struct StampedPose {
     pub world_from_frame: Isometry3<f64>,
 }
 
+/// The same trajectory for another frame rigidly attached to the first: `world_from_frame`
+/// becomes `world_from_frame * frame_from_other` (e.g. the body's poses into camera 0's with
+/// `body_from_cam0`).
+pub fn reframed(poses: &[StampedPose], frame_from_other: &Isometry3<f64>) -> Vec<StampedPose> {
+    poses
+        .iter()
+        .map(|p| StampedPose {
+            t_ns: p.t_ns,
+            world_from_frame: p.world_from_frame * frame_from_other,
+        })
+        .collect()
+}
+
 /// Errors reading a TUM file.
 #[derive(Debug, thiserror::Error)]
 pub enum TumError {

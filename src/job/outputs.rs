@@ -9,7 +9,7 @@ use super::map::FinalMap;
 use crate::error::bad_input;
 use crate::eval::{AteSummary, ate_se3};
 use crate::io::ply::read_mesh_ply;
-use crate::io::tum::{StampedPose, write_tum};
+use crate::io::tum::{StampedPose, reframed, write_tum};
 use crate::map::{SurfaceError, surface_error};
 use crate::odometry::{FrameStatus, StereoOdometry};
 use crate::rig::Calibration;
@@ -21,14 +21,7 @@ pub(super) fn write_odometry(
     statuses: &[FrameStatus],
     calib: &Calibration,
 ) -> anyhow::Result<()> {
-    let body_from_cam0 = calib.cameras[0].body_from_cam;
-    let cam0: Vec<StampedPose> = body_poses
-        .iter()
-        .map(|p| StampedPose {
-            t_ns: p.t_ns,
-            world_from_frame: p.world_from_frame * body_from_cam0,
-        })
-        .collect();
+    let cam0 = reframed(body_poses, &calib.cameras[0].body_from_cam);
     write_tum(&out.join("trajectory.tum"), body_poses)?;
     write_tum(&out.join("trajectory_cam0.tum"), &cam0)?;
     crate::io::atomic::write_atomic(&out.join("frames.csv"), |w| {

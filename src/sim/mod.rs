@@ -910,14 +910,7 @@ fn write_dive(
             world_from_frame: world.motion.state(rel_s(t)).world_from_body,
         })
         .collect();
-    let body_from_cam0 = rig.calib.cameras[0].body_from_cam;
-    let cam0_poses: Vec<StampedPose> = body_poses
-        .iter()
-        .map(|p| StampedPose {
-            t_ns: p.t_ns,
-            world_from_frame: p.world_from_frame * body_from_cam0,
-        })
-        .collect();
+    let cam0_poses = crate::io::tum::reframed(&body_poses, &rig.calib.cameras[0].body_from_cam);
     let path_length_m = body_poses
         .windows(2)
         .map(|w| {
