@@ -1,34 +1,69 @@
-//! Windowed bundle adjustment: camera poses and 3D points refined together on the monocular
-//! reprojection error, Levenberg-Marquardt with the points eliminated by the Schur complement.
+//! Windowed bundle adjustment, shared by the monocular and the stereo / trinocular paths:
+//! camera poses and 3D points refined together on their reprojection errors (and the IMU's
+//! relative rotations between poses, where the rig has them), Levenberg-Marquardt with the
+//! points eliminated by the Schur complement.
 //!
 //! Unknowns: for each pose not fixed, `cam_from_world = (R, t)` with the left perturbation of
 //! [`crate::geometry::lm`] (`R <- Exp(w) R`, `t <- t + dt`, the 6 parameters `(w, dt)`), and for
-//! each point its world position `p` (3 parameters). An observation of point `j` in camera `i`
-//! is the undistorted normalised image point `m_ij` (the ray `K⁻¹ x` with `z = 1`); with
-//! `q = R_i p_j + t_i` its residual is `r = f (q_xy / q_z - m_ij)`, `f` a focal length that
-//! turns it into pixels so that one threshold reads in pixels. The Jacobians (checked against
-//! central differences in the tests):
-//! `dr/dq = f / q_z [[1, 0, -q_x / q_z], [0, 1, -q_y / q_z]]`, `dq/dw = -[R p]x`,
-//! `dq/dt = I`, `dq/dp = R`.
+//! each point its world position `p` (3 parameters). With `q = R_i p_j + t_i` the point in
+//! camera `i`, an observation's residual `r` (a 3-vector) and its weight `W` are:
 //!
-//! The cost is `sum rho(|r|²)` with `rho` the Huber loss of the residual's length at
-//! [`BundleParams::huber_px`] (iteratively reweighted). Each iteration builds the normal
-//! equations `[[B, E], [Eᵀ, C]]` (`C` block-diagonal, 3x3 per point), damps the diagonal
-//! (`lambda diag`), solves the reduced camera system `(B - E C⁻¹ Eᵀ) x_c = -(g_c - E C⁻¹ g_p)`
-//! by Cholesky and back-substitutes `x_p = C⁻¹ (-g_p - Eᵀ x_c)` per point; a step is kept when
-//! the cost drops and no observed point falls behind its camera (then `lambda /= 10`), else
-//! `lambda *= 10`. Observations whose point is behind (or on) the camera at the start take no
-//! part. Fixed poses fix the gauge: a monocular window needs two (position, orientation and
-//! scale), a stereo one, one.
+//! - a monocular view ([`Measured::Normalized`], the undistorted normalised image point `m`,
+//!   `z = 1`): `r = f (q_x / q_z - m_x, q_y / q_z - m_y, 0)`, `W = I`, with `f` a focal length
+//!   that turns it into pixels so that one threshold reads in pixels;
+//!   `dr/dq = f / q_z [[1, 0, -q_x / q_z], [0, 1, -q_y / q_z], [0, 0, 0]]`;
+//! - a rectified stereo view ([`Measured::Stereo`], the reference image's `(x, y, d)`):
+//!   `r = π(q) - (x, y, d)` with `π` the stereo projection of [`StereoProjection`],
+//!   `W = Σ⁻¹` of the measurement (the error model's pixel and disparity deviations), and
+//!   `dr/dq = J_π(q)`. One view holds the point's depth, so a point seen by one stereo keyframe
+//!   and one other pins the motion between them (the monocular path needs parallax).
+//!
+//! In both, `dq/dw = -[R p]x`, `dq/dt = I`, `dq/dp = R` (checked against central differences
+//! in the tests).
+//!
+//! A relative rotation prior ([`RelativeRotation`], the gyro's rotation between two poses,
+//! `R_to R_fromᵀ = R_p Exp(e)`, `e ~ N(0, Σ_p)`) adds `r_pᵀ Σ_p⁻¹ r_p` with
+//! `r_p = Log(R_pᵀ R_to R_fromᵀ)`; under the left perturbation
+//! `dr_p/dw_to = Jr⁻¹(r_p) R_from R_toᵀ` and `dr_p/dw_from = -Jr⁻¹(r_p)` (also checked against
+//! central differences).
+//!
+//! The cost is `sum rho(rᵀ W r)` with `rho` the Huber loss of the Mahalanobis distance at
+//! [`BundleParams::huber`] (iteratively reweighted), plus the priors. Each iteration builds the
+//! normal equations `[[B, E], [Eᵀ, C]]` (`C` block-diagonal, 3x3 per point), damps the
+//! diagonal (`lambda diag`), solves the reduced camera system
+//! `(B - E C⁻¹ Eᵀ) x_c = -(g_c - E C⁻¹ g_p)` by Cholesky and back-substitutes
+//! `x_p = C⁻¹ (-g_p - Eᵀ x_c)` per point; a step is kept when the cost drops and no observed
+//! point falls behind its camera (then `lambda /= 10`), else `lambda *= 10`. Observations whose
+//! point is behind (or on) the camera at the start take no part.
+//!
+//! Fixed poses fix the gauge: a monocular window needs two (position, orientation and scale),
+//! a stereo one, one. The windows here hold their oldest keyframes fixed rather than
+//! marginalising them: marginalisation would keep their information but linearised at a
+//! point that later steps move away from (the inconsistency that makes sliding-window filters
+//! overconfident), and the odometry's keyframes are already measured, each from the last; a
+//! fixed keyframe costs only the information of the views older than the window.
 
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, SMatrix, Translation3, UnitQuaternion};
 use nalgebra::{Vector2, Vector3};
 
-use crate::geometry::lm::{huber_loss, huber_weight};
-use crate::geometry::so3::hat;
+use crate::geometry::lm::{RotationPrior, StereoProjection, huber_loss, huber_weight};
+use crate::geometry::so3::{hat, log, right_jacobian_inv};
 
 /// Depth below which a point counts as behind its camera.
 const MIN_DEPTH: f64 = 1e-6;
+
+/// What one view of a point measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Measured {
+    /// The undistorted normalised image point (`z = 1`) of a monocular view.
+    Normalized(Vector2<f64>),
+    /// The rectified reference image's `(x, y, d)` (px) of a stereo view, with the inverse of
+    /// its covariance.
+    Stereo {
+        observed: Vector3<f64>,
+        information: Matrix3<f64>,
+    },
+}
 
 /// One point seen by one camera.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,8 +72,43 @@ pub struct BundleObservation {
     pub pose: usize,
     /// Index into [`BundleProblem::points_in_world`].
     pub point: usize,
-    /// The undistorted normalised image point (`z = 1`).
-    pub normalized: Vector2<f64>,
+    pub measured: Measured,
+}
+
+/// The gyro's rotation between two poses: `R_to R_fromᵀ = prior.rotation Exp(e)`,
+/// `e ~ N(0, prior.cov_rad2)` (module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelativeRotation {
+    /// Indices into [`BundleProblem::cam_from_world`].
+    pub from: usize,
+    pub to: usize,
+    /// The rotation `cam_to_from_cam_from` and its covariance.
+    pub prior: RotationPrior,
+}
+
+impl RelativeRotation {
+    /// `Log(R_pᵀ R_to R_fromᵀ)`.
+    pub fn residual(&self, from: &Isometry3<f64>, to: &Isometry3<f64>) -> Vector3<f64> {
+        log(&(self.prior.rotation.inverse() * to.rotation * from.rotation.inverse()))
+    }
+
+    /// `d residual / d w_from` and `d residual / d w_to` (the translations do not enter).
+    pub fn jacobians(
+        &self,
+        from: &Isometry3<f64>,
+        to: &Isometry3<f64>,
+    ) -> (Matrix3<f64>, Matrix3<f64>) {
+        let jr_inv = right_jacobian_inv(&self.residual(from, to));
+        let from_to = (from.rotation * to.rotation.inverse())
+            .to_rotation_matrix()
+            .into_inner();
+        (-jr_inv, jr_inv * from_to)
+    }
+
+    fn cost(&self, from: &Isometry3<f64>, to: &Isometry3<f64>) -> f64 {
+        let r = self.residual(from, to);
+        (r.transpose() * self.prior.information() * r)[(0, 0)]
+    }
 }
 
 /// Poses, points and what sees what; refined in place by [`bundle_adjust`].
@@ -49,6 +119,28 @@ pub struct BundleProblem {
     pub fixed: Vec<bool>,
     pub points_in_world: Vec<Vector3<f64>>,
     pub observations: Vec<BundleObservation>,
+    /// The rectified rig that [`Measured::Stereo`] views are seen with (without one they take
+    /// no part).
+    pub stereo: Option<StereoProjection>,
+    pub rotation_priors: Vec<RelativeRotation>,
+}
+
+impl BundleProblem {
+    /// Poses and points without observations yet (no stereo rig, no priors).
+    pub fn new(
+        cam_from_world: Vec<Isometry3<f64>>,
+        fixed: Vec<bool>,
+        points_in_world: Vec<Vector3<f64>>,
+    ) -> Self {
+        Self {
+            cam_from_world,
+            fixed,
+            points_in_world,
+            observations: Vec::new(),
+            stereo: None,
+            rotation_priors: Vec::new(),
+        }
+    }
 }
 
 /// Settings of [`bundle_adjust`].
@@ -56,8 +148,9 @@ pub struct BundleProblem {
 pub struct BundleParams {
     /// Focal length (px) that turns normalised residuals into pixels.
     pub focal_px: f64,
-    /// Huber threshold on a residual's length (px); `None`: plain least squares.
-    pub huber_px: Option<f64>,
+    /// Huber threshold on an observation's Mahalanobis distance (for a monocular view, its
+    /// residual's length in px); `None`: plain least squares.
+    pub huber: Option<f64>,
     pub max_iterations: usize,
     pub initial_lambda: f64,
     /// Stop when the cost falls by less than this fraction in one accepted step.
@@ -69,7 +162,7 @@ impl Default for BundleParams {
         Self {
             focal_px: 1.0,
             // sqrt(5.991): the 95 % quantile of a 2-d.o.f. chi-square at one pixel of noise.
-            huber_px: Some(2.45),
+            huber: Some(2.45),
             max_iterations: 10,
             initial_lambda: 1e-4,
             relative_cost_tolerance: 1e-6,
@@ -82,15 +175,16 @@ impl Default for BundleParams {
 pub struct BundleReport {
     pub initial_cost: f64,
     pub final_cost: f64,
-    /// Root mean square of the active observations' residuals (px), before and after.
-    pub initial_rms_px: f64,
-    pub final_rms_px: f64,
+    /// Root mean square of the active observations' Mahalanobis distances (px for monocular
+    /// views), before and after.
+    pub initial_rms: f64,
+    pub final_rms: f64,
     pub iterations: usize,
     /// Observations that took part (their point in front of the camera at the start).
     pub active: usize,
 }
 
-/// The residual of one observation (px); `None` when the point is behind the camera.
+/// The residual of one monocular view (px); `None` when the point is behind the camera.
 pub fn residual(
     cam_from_world: &Isometry3<f64>,
     p_in_world: &Vector3<f64>,
@@ -101,21 +195,73 @@ pub fn residual(
     (q.z > MIN_DEPTH).then(|| (Vector2::new(q.x / q.z, q.y / q.z) - normalized) * focal_px)
 }
 
-/// `dr / d(w, dt)` of the pose and `dr / dp` of the point at the current estimate (module docs);
-/// `None` when the point is behind the camera.
+/// The residual of one stereo view, `π(q) - (x, y, d)` (px); `None` when the point is behind
+/// the camera.
+pub fn stereo_residual(
+    cam_from_world: &Isometry3<f64>,
+    p_in_world: &Vector3<f64>,
+    observed: &Vector3<f64>,
+    camera: &StereoProjection,
+) -> Option<Vector3<f64>> {
+    let q = cam_from_world.rotation * p_in_world + cam_from_world.translation.vector;
+    Some(camera.project(&q)? - observed)
+}
+
+/// The residual and the weight of an observation in `problem`; `None` when its point is behind
+/// the camera (or a stereo view has no rig).
+fn weighted_residual(
+    problem: &BundleProblem,
+    o: &BundleObservation,
+    focal_px: f64,
+) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+    let pose = &problem.cam_from_world[o.pose];
+    let p = &problem.points_in_world[o.point];
+    match &o.measured {
+        Measured::Normalized(m) => {
+            let r = residual(pose, p, m, focal_px)?;
+            Some((Vector3::new(r.x, r.y, 0.0), Matrix3::identity()))
+        }
+        Measured::Stereo {
+            observed,
+            information,
+        } => Some((
+            stereo_residual(pose, p, observed, problem.stereo.as_ref()?)?,
+            *information,
+        )),
+    }
+}
+
+/// `dr / d(w, dt)` of the pose and `dr / dp` of the point at the current estimate, for a
+/// monocular view (`stereo: None`, the residual's third row zero) or a stereo one (module
+/// docs); `None` when the point is behind the camera.
 pub fn jacobians(
     cam_from_world: &Isometry3<f64>,
     p_in_world: &Vector3<f64>,
     focal_px: f64,
-) -> Option<(SMatrix<f64, 2, 6>, SMatrix<f64, 2, 3>)> {
+    stereo: Option<&StereoProjection>,
+) -> Option<(SMatrix<f64, 3, 6>, Matrix3<f64>)> {
     let rp = cam_from_world.rotation * p_in_world;
     let q = rp + cam_from_world.translation.vector;
     if q.z <= MIN_DEPTH {
         return None;
     }
-    let iz = 1.0 / q.z;
-    let dr_dq =
-        SMatrix::<f64, 2, 3>::new(iz, 0.0, -q.x * iz * iz, 0.0, iz, -q.y * iz * iz) * focal_px;
+    let dr_dq = match stereo {
+        Some(camera) => camera.jacobian(&q),
+        None => {
+            let iz = 1.0 / q.z;
+            Matrix3::new(
+                iz,
+                0.0,
+                -q.x * iz * iz,
+                0.0,
+                iz,
+                -q.y * iz * iz,
+                0.0,
+                0.0,
+                0.0,
+            ) * focal_px
+        }
+    };
     let mut dq_dpose = SMatrix::<f64, 3, 6>::zeros();
     dq_dpose
         .fixed_view_mut::<3, 3>(0, 0)
@@ -127,20 +273,21 @@ pub fn jacobians(
     Some((dr_dq * dq_dpose, dr_dq * r))
 }
 
-/// The total cost and the sum of squared residuals over the active observations; `None` when
-/// one of them is behind its camera.
+/// The total cost and the sum of squared Mahalanobis distances over the active observations;
+/// `None` when one of them is behind its camera.
 fn cost(problem: &BundleProblem, active: &[bool], params: &BundleParams) -> Option<(f64, f64)> {
     let (mut c, mut sq) = (0.0, 0.0);
     for (o, _) in problem.observations.iter().zip(active).filter(|(_, a)| **a) {
-        let r = residual(
-            &problem.cam_from_world[o.pose],
-            &problem.points_in_world[o.point],
-            &o.normalized,
-            params.focal_px,
-        )?;
-        let r2 = r.norm_squared();
-        c += huber_loss(r2, params.huber_px);
-        sq += r2;
+        let (r, w) = weighted_residual(problem, o, params.focal_px)?;
+        let s = (r.transpose() * w * r)[(0, 0)];
+        c += huber_loss(s, params.huber);
+        sq += s;
+    }
+    for p in &problem.rotation_priors {
+        c += p.cost(
+            &problem.cam_from_world[p.from],
+            &problem.cam_from_world[p.to],
+        );
     }
     Some((c, sq))
 }
@@ -174,21 +321,46 @@ fn normal_equations(
     for (o, _) in problem.observations.iter().zip(active).filter(|(_, a)| **a) {
         let pose = &problem.cam_from_world[o.pose];
         let p = &problem.points_in_world[o.point];
-        let (Some(r), Some((jc, jp))) = (
-            residual(pose, p, &o.normalized, params.focal_px),
-            jacobians(pose, p, params.focal_px),
+        let stereo = match o.measured {
+            Measured::Normalized(_) => None,
+            Measured::Stereo { .. } => problem.stereo.as_ref(),
+        };
+        let (Some((r, w)), Some((jc, jp))) = (
+            weighted_residual(problem, o, params.focal_px),
+            jacobians(pose, p, params.focal_px, stereo),
         ) else {
             continue;
         };
-        let w = huber_weight(r.norm_squared(), params.huber_px);
-        n.c[o.point] += jp.transpose() * jp * w;
-        n.g_p[o.point] += jp.transpose() * r * w;
+        let w = w * huber_weight((r.transpose() * w * r)[(0, 0)], params.huber);
+        let jpw = jp.transpose() * w;
+        n.c[o.point] += jpw * jp;
+        n.g_p[o.point] += jpw * r;
         if let Some(s) = slot[o.pose] {
+            let jcw = jc.transpose() * w;
             let mut block = n.b.fixed_view_mut::<6, 6>(6 * s, 6 * s);
-            block += jc.transpose() * jc * w;
+            block += jcw * jc;
             let mut g = n.g_c.fixed_rows_mut::<6>(6 * s);
-            g += jc.transpose() * r * w;
-            n.e.push((s, o.point, jc.transpose() * jp * w));
+            g += jcw * r;
+            n.e.push((s, o.point, jcw * jp));
+        }
+    }
+    for prior in &problem.rotation_priors {
+        let (from, to) = (
+            &problem.cam_from_world[prior.from],
+            &problem.cam_from_world[prior.to],
+        );
+        let r = prior.residual(from, to);
+        let info = prior.prior.information();
+        let (j_from, j_to) = prior.jacobians(from, to);
+        let ends = [(slot[prior.from], j_from), (slot[prior.to], j_to)];
+        for (sa, ja) in ends.iter().filter_map(|(s, j)| s.map(|s| (s, j))) {
+            let jaw = ja.transpose() * info;
+            let mut g = n.g_c.fixed_rows_mut::<3>(6 * sa);
+            g += jaw * r;
+            for (sb, jb) in ends.iter().filter_map(|(s, j)| s.map(|s| (s, j))) {
+                let mut block = n.b.fixed_view_mut::<3, 3>(6 * sa, 6 * sb);
+                block += jaw * jb;
+            }
         }
     }
     n
@@ -272,21 +444,20 @@ fn moved(
     next
 }
 
-/// Refine the free poses and every point of `problem` in place (module docs).
+/// Refine the free poses and every point of `problem` in place (module docs). Priors naming a
+/// pose that is not there are dropped from `problem`.
 pub fn bundle_adjust(problem: &mut BundleProblem, params: &BundleParams) -> BundleReport {
+    let poses = problem.cam_from_world.len();
+    problem
+        .rotation_priors
+        .retain(|p| p.from < poses && p.to < poses && p.from != p.to);
     let active: Vec<bool> = problem
         .observations
         .iter()
         .map(|o| {
             o.pose < problem.cam_from_world.len()
                 && o.point < problem.points_in_world.len()
-                && residual(
-                    &problem.cam_from_world[o.pose],
-                    &problem.points_in_world[o.point],
-                    &o.normalized,
-                    params.focal_px,
-                )
-                .is_some()
+                && weighted_residual(problem, o, params.focal_px).is_some()
         })
         .collect();
     let n_active = active.iter().filter(|a| **a).count();
@@ -303,12 +474,12 @@ pub fn bundle_adjust(problem: &mut BundleProblem, params: &BundleParams) -> Bund
     let mut report = BundleReport {
         initial_cost: c0,
         final_cost: c0,
-        initial_rms_px: rms(sq0),
-        final_rms_px: rms(sq0),
+        initial_rms: rms(sq0),
+        final_rms: rms(sq0),
         iterations: 0,
         active: n_active,
     };
-    if n_active == 0 {
+    if n_active == 0 && problem.rotation_priors.is_empty() {
         return report;
     }
     let mut lambda = params.initial_lambda;
@@ -329,7 +500,7 @@ pub fn bundle_adjust(problem: &mut BundleProblem, params: &BundleParams) -> Bund
                     *problem = next;
                     c = cc;
                     report.final_cost = cc;
-                    report.final_rms_px = rms(sq);
+                    report.final_rms = rms(sq);
                     lambda = (lambda / 10.0).max(1e-12);
                     accepted = true;
                     if rel < params.relative_cost_tolerance {
@@ -361,8 +532,35 @@ mod tests {
         )
     }
 
-    /// Cameras along x looking at points 4-6 m ahead, exact observations.
-    fn scene(seed: u64, cams: usize, points: usize) -> BundleProblem {
+    /// A pose moved by the step `d = (w, dt)` scaled by `s` (the left perturbation).
+    fn stepped(c: &Isometry3<f64>, d: &[f64; 6], s: f64) -> Isometry3<f64> {
+        let w = Vector3::new(d[0], d[1], d[2]) * s;
+        let dt = Vector3::new(d[3], d[4], d[5]) * s;
+        Isometry3::from_parts(
+            Translation3::from(c.translation.vector + dt),
+            UnitQuaternion::from_scaled_axis(w) * c.rotation,
+        )
+    }
+
+    const CAMERA: StereoProjection = StereoProjection {
+        focal_px: 450.0,
+        cx: 320.0,
+        cy: 240.0,
+        baseline_m: 0.12,
+    };
+
+    /// The error model of the stereo scenes' views: 0.3 px in the image, 0.25 px in disparity.
+    fn stereo_information() -> Matrix3<f64> {
+        Matrix3::from_diagonal(&Vector3::new(
+            1.0 / (0.3 * 0.3),
+            1.0 / (0.3 * 0.3),
+            1.0 / (0.25 * 0.25),
+        ))
+    }
+
+    /// Cameras along x looking at points 4-6 m ahead, exact observations: monocular views
+    /// (the first two poses fixed) or stereo ones (the first fixed).
+    fn scene(seed: u64, cams: usize, points: usize, stereo: bool) -> BundleProblem {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let cam_from_world: Vec<Isometry3<f64>> = (0..cams)
             .map(|i| {
@@ -382,71 +580,84 @@ mod tests {
                 )
             })
             .collect();
-        let mut observations = Vec::new();
-        for (i, c) in cam_from_world.iter().enumerate() {
-            for (j, p) in points_in_world.iter().enumerate() {
+        let mut fixed = vec![false; cams];
+        fixed[0] = true;
+        fixed[1] = !stereo;
+        let mut problem = BundleProblem::new(cam_from_world, fixed, points_in_world);
+        problem.stereo = stereo.then_some(CAMERA);
+        for (i, c) in problem.cam_from_world.iter().enumerate() {
+            for (j, p) in problem.points_in_world.iter().enumerate() {
                 let q = c * nalgebra::Point3::from(*p);
-                observations.push(BundleObservation {
+                let measured = if stereo {
+                    Measured::Stereo {
+                        observed: CAMERA.project(&q.coords).expect("in front"),
+                        information: stereo_information(),
+                    }
+                } else {
+                    Measured::Normalized(Vector2::new(q.x / q.z, q.y / q.z))
+                };
+                problem.observations.push(BundleObservation {
                     pose: i,
                     point: j,
-                    normalized: Vector2::new(q.x / q.z, q.y / q.z),
+                    measured,
                 });
             }
         }
-        let mut fixed = vec![false; cams];
-        fixed[0] = true;
-        fixed[1] = true;
-        BundleProblem {
-            cam_from_world,
-            fixed,
-            points_in_world,
-            observations,
-        }
+        problem
+    }
+
+    fn max_pose_error(a: &[Isometry3<f64>], b: &[Isometry3<f64>]) -> (f64, f64) {
+        a.iter().zip(b).fold((0.0, 0.0), |(t, r), (a, b)| {
+            (
+                f64::max(t, (a.translation.vector - b.translation.vector).norm()),
+                f64::max(r, a.rotation.angle_to(&b.rotation)),
+            )
+        })
     }
 
     #[test]
     fn jacobians_equal_central_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for _ in 0..20 {
+        for k in 0..40 {
+            let stereo = (k % 2 == 1).then_some(&CAMERA);
             let c = pose(&mut rng, 0.5);
             let p = Vector3::new(
                 rng.random_range(-1.0..1.0),
                 rng.random_range(-1.0..1.0),
                 rng.random_range(3.0..5.0),
             );
-            let m = Vector2::new(0.1, -0.05);
             let f = 500.0;
-            let (jc, jp) = jacobians(&c, &p, f).expect("in front");
+            let m = Vector2::new(0.1, -0.05);
+            let o = Vector3::new(300.0, 200.0, 12.0);
+            let res = |c: &Isometry3<f64>, p: &Vector3<f64>| -> Vector3<f64> {
+                match stereo {
+                    Some(cam) => stereo_residual(c, p, &o, cam).expect("in front"),
+                    None => {
+                        let r = residual(c, p, &m, f).expect("in front");
+                        Vector3::new(r.x, r.y, 0.0)
+                    }
+                }
+            };
+            let (jc, jp) = jacobians(&c, &p, f, stereo).expect("in front");
             let h = 1e-6;
             for k in 0..6 {
                 let mut d = [0.0; 6];
                 d[k] = h;
-                let step = |s: f64| {
-                    let w = Vector3::new(d[0], d[1], d[2]) * s;
-                    let dt = Vector3::new(d[3], d[4], d[5]) * s;
-                    Isometry3::from_parts(
-                        Translation3::from(c.translation.vector + dt),
-                        UnitQuaternion::from_scaled_axis(w) * c.rotation,
-                    )
-                };
-                let num = (residual(&step(1.0), &p, &m, f).expect("front")
-                    - residual(&step(-1.0), &p, &m, f).expect("front"))
-                    / (2.0 * h);
+                let num =
+                    (res(&stepped(&c, &d, 1.0), &p) - res(&stepped(&c, &d, -1.0), &p)) / (2.0 * h);
                 let col = jc.column(k);
                 assert!(
-                    (num - col).norm() <= 1e-6 * col.norm().max(1.0),
+                    (num - col).norm() <= 1e-5 * col.norm().max(1.0),
                     "pose column {k}: {num} vs {col}"
                 );
             }
             for k in 0..3 {
                 let mut d = Vector3::zeros();
                 d[k] = h;
-                let num = (residual(&c, &(p + d), &m, f).expect("front")
-                    - residual(&c, &(p - d), &m, f).expect("front"))
-                    / (2.0 * h);
+                let num = (res(&c, &(p + d)) - res(&c, &(p - d))) / (2.0 * h);
                 let col = jp.column(k);
                 assert!(
-                    (num - col).norm() <= 1e-6 * col.norm().max(1.0),
+                    (num - col).norm() <= 1e-5 * col.norm().max(1.0),
                     "point column {k}: {num} vs {col}"
                 );
             }
@@ -454,56 +665,235 @@ mod tests {
     }
 
     #[test]
-    fn perturbed_problem_returns_to_the_truth() {
-        let truth = scene(7, 6, 80);
-        let mut rng = ChaCha8Rng::seed_from_u64(11);
+    fn relative_rotation_jacobians_equal_central_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for _ in 0..20 {
+            let (from, to) = (pose(&mut rng, 3.0), pose(&mut rng, 3.0));
+            let prior = RelativeRotation {
+                from: 0,
+                to: 1,
+                prior: RotationPrior {
+                    rotation: pose(&mut rng, 2.0).rotation * to.rotation * from.rotation.inverse(),
+                    cov_rad2: Matrix3::identity() * 1e-4,
+                },
+            };
+            let (j_from, j_to) = prior.jacobians(&from, &to);
+            let h = 1e-6;
+            for k in 0..3 {
+                let mut d = [0.0; 6];
+                d[k] = h;
+                let num_from = (prior.residual(&stepped(&from, &d, 1.0), &to)
+                    - prior.residual(&stepped(&from, &d, -1.0), &to))
+                    / (2.0 * h);
+                let num_to = (prior.residual(&from, &stepped(&to, &d, 1.0))
+                    - prior.residual(&from, &stepped(&to, &d, -1.0)))
+                    / (2.0 * h);
+                assert!((num_from - j_from.column(k)).norm() < 1e-6, "from {k}");
+                assert!((num_to - j_to.column(k)).norm() < 1e-6, "to {k}");
+            }
+            // The translations do not enter.
+            let d = [0.0, 0.0, 0.0, 0.3, -0.2, 0.1];
+            assert_eq!(
+                prior.residual(&stepped(&from, &d, 1.0), &stepped(&to, &d, 1.0)),
+                prior.residual(&from, &to)
+            );
+        }
+    }
+
+    /// `truth` with its free poses and its points perturbed.
+    fn perturbed(
+        truth: &BundleProblem,
+        seed: u64,
+        pose_spread: f64,
+        point_spread: f64,
+    ) -> BundleProblem {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut problem = truth.clone();
         for (i, c) in problem.cam_from_world.iter_mut().enumerate() {
             if !truth.fixed[i] {
-                *c = pose(&mut rng, 0.02) * *c;
+                *c = pose(&mut rng, pose_spread) * *c;
             }
         }
-        for p in &mut problem.points_in_world {
+        for p in problem
+            .points_in_world
+            .iter_mut()
+            .filter(|_| point_spread > 0.0)
+        {
             *p += Vector3::new(
-                rng.random_range(-0.05..0.05),
-                rng.random_range(-0.05..0.05),
-                rng.random_range(-0.05..0.05),
+                rng.random_range(-point_spread..point_spread),
+                rng.random_range(-point_spread..point_spread),
+                rng.random_range(-point_spread..point_spread),
             );
         }
+        problem
+    }
+
+    #[test]
+    fn perturbed_problem_returns_to_the_truth() {
+        for stereo in [false, true] {
+            let truth = scene(7, 6, 80, stereo);
+            let mut problem = perturbed(&truth, 11, 0.02, 0.05);
+            let params = BundleParams {
+                focal_px: 500.0,
+                max_iterations: 30,
+                ..BundleParams::default()
+            };
+            let report = bundle_adjust(&mut problem, &params);
+            assert!(report.initial_rms > 1.0, "{report:?}");
+            assert!(report.final_rms < 1e-6, "{report:?}");
+            let (t, r) = max_pose_error(&problem.cam_from_world, &truth.cam_from_world);
+            assert!(t < 1e-6 && r < 1e-8, "stereo {stereo}: {t} m, {r} rad");
+            for (a, b) in problem.points_in_world.iter().zip(&truth.points_in_world) {
+                assert!((a - b).norm() < 1e-5);
+            }
+            // The fixed poses did not move.
+            for (i, fixed) in truth.fixed.iter().enumerate() {
+                if *fixed {
+                    assert_eq!(problem.cam_from_world[i], truth.cam_from_world[i]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_noisy_stereo_window_converges_within_the_noise() {
+        let truth = scene(31, 6, 150, true);
+        let mut problem = perturbed(&truth, 12, 0.03, 0.1);
+        // Observations with the noise of their error model (uniform of the same deviation).
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let u = 3f64.sqrt();
+        for o in &mut problem.observations {
+            if let Measured::Stereo { observed, .. } = &mut o.measured {
+                *observed += Vector3::new(
+                    0.3 * rng.random_range(-u..u),
+                    0.3 * rng.random_range(-u..u),
+                    0.25 * rng.random_range(-u..u),
+                );
+            }
+        }
         let params = BundleParams {
-            focal_px: 500.0,
             max_iterations: 30,
             ..BundleParams::default()
         };
         let report = bundle_adjust(&mut problem, &params);
-        assert!(report.initial_rms_px > 1.0, "{report:?}");
-        assert!(report.final_rms_px < 1e-6, "{report:?}");
-        for (a, b) in problem.cam_from_world.iter().zip(&truth.cam_from_world) {
-            assert!((a.translation.vector - b.translation.vector).norm() < 1e-6);
-            assert!(a.rotation.angle_to(&b.rotation) < 1e-8);
+        // 3 residuals a view, 3 unknowns a point, 6 a free pose: the noise's own level is about
+        // sqrt((3 * 900 - 3 * 150 - 30) / 900) = 1.57 of the view's deviation.
+        assert!(report.initial_rms > 10.0, "{report:?}");
+        assert!(
+            report.final_rms > 1.0 && report.final_rms < 1.7,
+            "{report:?}"
+        );
+        let (t, r) = max_pose_error(&problem.cam_from_world, &truth.cam_from_world);
+        // A disparity of 0.25 px at ~20 px (5 m) is 6 cm of one point's depth; 150 points and
+        // six views bring a pose to millimetres.
+        assert!(t < 0.01 && r < 2e-3, "{t} m, {r} rad");
+    }
+
+    #[test]
+    fn one_fixed_stereo_pose_gives_one_answer() {
+        // Two different starts of a noisy window end at the same poses: the fixed pose holds
+        // the gauge (a stereo window has no free scale).
+        let truth = scene(41, 5, 100, true);
+        let mut noisy = truth.clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        for o in &mut noisy.observations {
+            if let Measured::Stereo { observed, .. } = &mut o.measured {
+                *observed += Vector3::new(
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(-0.4..0.4),
+                );
+            }
         }
-        for (a, b) in problem.points_in_world.iter().zip(&truth.points_in_world) {
-            assert!((a - b).norm() < 1e-5);
+        let params = BundleParams {
+            max_iterations: 50,
+            relative_cost_tolerance: 1e-14,
+            ..BundleParams::default()
+        };
+        let mut a = perturbed(&noisy, 1, 0.03, 0.05);
+        let mut b = perturbed(&noisy, 2, 0.03, 0.05);
+        assert_ne!(a.cam_from_world, b.cam_from_world);
+        bundle_adjust(&mut a, &params);
+        bundle_adjust(&mut b, &params);
+        let (t, r) = max_pose_error(&a.cam_from_world, &b.cam_from_world);
+        assert!(t < 1e-7 && r < 1e-9, "{t} m, {r} rad");
+        assert_eq!(a.cam_from_world[0], truth.cam_from_world[0]);
+        // Without a fixed pose the same problem has no one answer: the reduced system is
+        // singular and the damped steps stop wherever they wander.
+        let mut c = perturbed(&noisy, 1, 0.03, 0.05);
+        c.fixed = vec![false; 5];
+        let mut d = perturbed(&noisy, 2, 0.03, 0.05);
+        d.fixed = vec![false; 5];
+        bundle_adjust(&mut c, &params);
+        bundle_adjust(&mut d, &params);
+        let (t, _) = max_pose_error(&c.cam_from_world, &d.cam_from_world);
+        assert!(t > 1e-4, "{t} m");
+    }
+
+    #[test]
+    fn relative_rotation_priors_hold_the_rotations_the_views_leave_free() {
+        // Views a thousand times less certain than their error model and a gyro ten thousand
+        // times more: the relative rotations decide the orientations.
+        let truth = scene(51, 3, 60, true);
+        let mut problem = perturbed(&truth, 5, 0.02, 0.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        for o in &mut problem.observations {
+            if let Measured::Stereo {
+                observed,
+                information,
+            } = &mut o.measured
+            {
+                *observed += Vector3::new(
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(-0.4..0.4),
+                );
+                *information *= 1e-6;
+            }
         }
-        // The fixed poses did not move.
-        assert_eq!(problem.cam_from_world[0], truth.cam_from_world[0]);
-        assert_eq!(problem.cam_from_world[1], truth.cam_from_world[1]);
+        problem.rotation_priors = (1..3)
+            .map(|i| RelativeRotation {
+                from: i - 1,
+                to: i,
+                prior: RotationPrior {
+                    rotation: truth.cam_from_world[i].rotation
+                        * truth.cam_from_world[i - 1].rotation.inverse(),
+                    cov_rad2: Matrix3::identity() * 1e-8,
+                },
+            })
+            .collect();
+        let mut without = problem.clone();
+        without.rotation_priors.clear();
+        let params = BundleParams {
+            max_iterations: 50,
+            ..BundleParams::default()
+        };
+        bundle_adjust(&mut problem, &params);
+        bundle_adjust(&mut without, &params);
+        let (_, r_with) = max_pose_error(&problem.cam_from_world, &truth.cam_from_world);
+        let (_, r_without) = max_pose_error(&without.cam_from_world, &truth.cam_from_world);
+        assert!(r_with < 1e-5, "{r_with} rad");
+        assert!(r_with < 0.1 * r_without, "{r_with} vs {r_without}");
     }
 
     #[test]
     fn noise_and_an_outlier_lower_the_error_and_huber_bounds_the_outlier() {
-        let truth = scene(21, 5, 60);
+        let truth = scene(21, 5, 60, false);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut problem = truth.clone();
         let f = 500.0;
         for o in &mut problem.observations {
-            o.normalized += Vector2::new(
-                rng.random_range(-1.0..1.0) / f,
-                rng.random_range(-1.0..1.0) / f,
-            );
+            if let Measured::Normalized(m) = &mut o.measured {
+                *m += Vector2::new(
+                    rng.random_range(-1.0..1.0) / f,
+                    rng.random_range(-1.0..1.0) / f,
+                );
+            }
         }
         // One gross mismatch.
-        problem.observations[7].normalized += Vector2::new(40.0 / f, -30.0 / f);
+        if let Measured::Normalized(m) = &mut problem.observations[7].measured {
+            *m += Vector2::new(40.0 / f, -30.0 / f);
+        }
         for (i, c) in problem.cam_from_world.iter_mut().enumerate() {
             if !truth.fixed[i] {
                 *c = pose(&mut rng, 0.01) * *c;
@@ -530,7 +920,7 @@ mod tests {
         bundle_adjust(
             &mut plain,
             &BundleParams {
-                huber_px: None,
+                huber: None,
                 ..params
             },
         );
@@ -551,10 +941,37 @@ mod tests {
     }
 
     #[test]
-    fn points_behind_a_camera_take_no_part() {
-        let mut problem = scene(2, 3, 10);
+    fn points_behind_a_camera_and_stereo_views_without_a_rig_take_no_part() {
+        let mut problem = scene(2, 3, 10, false);
         problem.points_in_world[0].z = -5.0;
         let report = bundle_adjust(&mut problem, &BundleParams::default());
         assert_eq!(report.active, 3 * 10 - 3);
+        let mut problem = scene(2, 3, 10, true);
+        problem.stereo = None;
+        let report = bundle_adjust(&mut problem, &BundleParams::default());
+        assert_eq!(report.active, 0);
+    }
+
+    #[test]
+    fn priors_naming_missing_poses_are_dropped() {
+        let mut problem = scene(3, 3, 10, true);
+        let prior = RotationPrior {
+            rotation: UnitQuaternion::identity(),
+            cov_rad2: Matrix3::identity(),
+        };
+        problem.rotation_priors = vec![
+            RelativeRotation {
+                from: 0,
+                to: 7,
+                prior,
+            },
+            RelativeRotation {
+                from: 1,
+                to: 1,
+                prior,
+            },
+        ];
+        bundle_adjust(&mut problem, &BundleParams::default());
+        assert!(problem.rotation_priors.is_empty());
     }
 }

@@ -7,7 +7,9 @@ use nalgebra::{Isometry3, Vector2, Vector3};
 
 use super::MonoParams;
 use crate::geometry::two_view::triangulate;
-use crate::odometry::bundle::{BundleObservation, BundleParams, BundleProblem, bundle_adjust};
+use crate::odometry::bundle::{
+    BundleObservation, BundleParams, BundleProblem, Measured, bundle_adjust,
+};
 
 /// Keyframes at the old end of the local window held fixed (with the older keyframes that see
 /// its points).
@@ -220,26 +222,25 @@ impl MonoMap {
                 }
             }
         }
-        let mut problem = BundleProblem {
-            cam_from_world: poses
+        let mut problem = BundleProblem::new(
+            poses
                 .iter()
                 .map(|&k| self.keyframes[k].cam_from_world)
                 .collect(),
-            fixed: (0..poses.len())
+            (0..poses.len())
                 .map(|i| i < FIXED_IN_WINDOW || i >= window.len())
                 .collect(),
-            points_in_world: point_ids
+            point_ids
                 .iter()
                 .map(|&i| self.points[i].p_in_world)
                 .collect(),
-            observations: Vec::new(),
-        };
+        );
         for (j, &i) in point_ids.iter().enumerate() {
             for &(k, m) in &self.points[i].observations {
                 problem.observations.push(BundleObservation {
                     pose: slot[&k],
                     point: j,
-                    normalized: m,
+                    measured: Measured::Normalized(m),
                 });
             }
         }
