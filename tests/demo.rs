@@ -55,17 +55,17 @@ fn the_default_dive_end_to_end() {
     let cloud_mm = v["surface_error_mean_m"].as_f64().unwrap() * 1e3;
     let mesh_mm = v["mesh_surface_error_mean_m"].as_f64().unwrap() * 1e3;
     eprintln!("ATE {ate:.4} % of path, cloud {cloud_mm:.2} mm, mesh {mesh_mm:.2} mm");
-    // Measured: ATE 0.125 % of path (6.7 mm), cloud 6.11 mm, mesh 5.30 mm (from the truth's
-    // first pose before: 0.123 %, 6.14 and 5.77 mm). The run is deterministic, but a change
-    // anywhere moves these by up to a tenth (seeds 2, 4, 5: 0.31, 0.11, 0.13 %): the bounds sit
-    // a tenth above.
-    assert!(ate < 0.14, "ATE {ate} % of path");
+    // Measured: ATE 0.033 % of path, cloud 6.01 mm, mesh 5.66 mm with the local window and the
+    // KLT's brightness gain (0.125 %, 6.11 and 5.30 mm before them). The run is deterministic,
+    // but a change anywhere moves these (seeds 2, 4, 5: 0.082, 0.030, 0.039 %): the bounds sit
+    // above by a third for the ATE, a tenth for the surfaces.
+    assert!(ate < 0.043, "ATE {ate} % of path");
     assert!(
-        cloud_mm < 6.8,
+        cloud_mm < 6.6,
         "cloud {cloud_mm} mm from the true surface on average"
     );
     assert!(
-        mesh_mm < 5.9,
+        mesh_mm < 6.25,
         "mesh {mesh_mm} mm from the true surface on average"
     );
     assert!(v["points"].as_u64().unwrap() > 150_000, "{}", v["points"]);

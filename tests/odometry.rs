@@ -6,7 +6,7 @@ use common::simulate;
 
 use nalgebra::Isometry3;
 use reefmap::io::euroc::{DEFAULT_SYNC_TOLERANCE_NS, ReadOptions, read_euroc};
-use reefmap::odometry::{StereoOdometry, VoParams};
+use reefmap::odometry::{StereoOdometry, VoParams, WindowParams};
 
 #[test]
 fn front_end_ahead_equals_push_in_line() {
@@ -37,4 +37,63 @@ fn front_end_ahead_equals_push_in_line() {
     assert_eq!(inline.statuses, ahead.statuses);
     assert_eq!(inline.body_poses, ahead.body_poses);
     assert!(inline.statuses.iter().filter(|s| !s.lost).count() >= 14);
+}
+
+/// The local window on a short dive: keyframes keep their inlier features, so landmarks are
+/// seen from several keyframes; every adjustment lowers its cost; every frame's pose is its
+/// keyframe's (as adjusted) times the motion solved from it; and the window's trajectory is
+/// better than the keyframe chain's alone.
+#[test]
+fn the_local_window_adjusts_keyframes_that_share_landmarks() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    simulate(&dive, &["--seconds", "6", "--fps", "15", "--seed", "3"]);
+    let rec = read_euroc(&dive, &ReadOptions::default()).unwrap();
+    let calib = rec.calibration.clone().unwrap();
+    let truth = reefmap::job::inputs::recorded_truth(&rec).unwrap();
+    let frames = rec.synchronised(DEFAULT_SYNC_TOLERANCE_NS);
+    let run = |params: VoParams| {
+        let mut vo =
+            StereoOdometry::new(&calib, &[0, 1, 2], Isometry3::identity(), params).unwrap();
+        for f in &frames {
+            let frame = f.load().unwrap();
+            let images: Vec<_> = frame.images.iter().map(|i| i.to_luma8()).collect();
+            vo.push(f.t_ns, &images).unwrap();
+        }
+        vo
+    };
+    let on = run(VoParams::default());
+    let off = run(VoParams {
+        window: WindowParams {
+            keyframes: 0,
+            ..WindowParams::default()
+        },
+        ..VoParams::default()
+    });
+    assert!(off.window_reports.is_empty());
+    assert!(
+        on.window_reports.len() >= 3,
+        "{} adjustments",
+        on.window_reports.len()
+    );
+    for r in &on.window_reports {
+        assert!(r.points >= 30, "{r:?}");
+        assert!(r.bundle.final_cost <= r.bundle.initial_cost, "{r:?}");
+        assert!(r.bundle.final_rms < 2.0, "{r:?}");
+    }
+    // The frame poses the map takes are the ones written.
+    for (i, p) in on.body_poses.iter().enumerate() {
+        let body = on.frame_pose(i).unwrap() * on.body_from_rect().inverse();
+        assert!((body.translation.vector - p.world_from_frame.translation.vector).norm() < 1e-12);
+    }
+    assert!(on.frame_pose(on.body_poses.len()).is_none());
+    assert!(on.settled_frames() < on.body_poses.len());
+    let ate = |vo: &StereoOdometry| {
+        reefmap::eval::ate::ate_se3(&truth, &vo.body_poses)
+            .unwrap()
+            .ate_percent_of_path
+    };
+    let (a_on, a_off) = (ate(&on), ate(&off));
+    eprintln!("6 s dive: ATE {a_on:.3} % with the window, {a_off:.3} % without");
+    assert!(a_on < a_off, "{a_on} vs {a_off}");
 }

@@ -42,21 +42,21 @@ fn simulated_trinocular_dive_is_tracked() {
     assert!(v["points"].as_u64().unwrap() > 1000);
     assert!(v["mesh_triangles"].as_u64().unwrap() > 1000);
     // The map lies on the true seabed (after the trajectory's SE(3) alignment). Measured on
-    // this dive: ATE 0.107 % of path, cloud 9.65 mm, mesh 10.57 mm (0.100 %, 9.78 and 10.50 mm
-    // when the run started at the truth's first pose; with the accelerometer's first level and
-    // no levelling, 7.3 and 7.6 mm: a map of 3 s moves by a few millimetres with the start).
+    // this dive: ATE 0.065 % of path, cloud 3.93 mm, mesh 3.87 mm with the local window and the
+    // KLT's brightness gain (before them 0.107 %, 9.65 and 10.57 mm; a map of 3 s moves by a few
+    // millimetres with its start). The bounds sit about 15 % above.
     let surface = v["surface_error_mean_m"].as_f64().unwrap();
     assert!(
-        surface < 0.011,
+        surface < 0.0045,
         "cloud {surface} m from the true surface on average"
     );
     let mesh = v["mesh_surface_error_mean_m"].as_f64().unwrap();
     assert!(
-        mesh < 0.012,
+        mesh < 0.0045,
         "mesh {mesh} m from the true surface on average"
     );
     let percent = v["ate_percent_of_path"].as_f64().unwrap();
-    assert!(percent < 0.15, "ATE {percent} % of path");
+    assert!(percent < 0.075, "ATE {percent} % of path");
     for file in [
         "trajectory.tum",
         "trajectory_cam0.tum",

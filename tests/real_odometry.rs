@@ -59,9 +59,10 @@ fn kitti_driving_beats_the_opencv_baseline_and_finds_the_disparity_offset() {
         &out.path().join("trajectory_cam0.tum"),
     );
     eprintln!("KITTI 2: ATE {percent:.3} % of path, offset {offset:.3} px");
-    // The OpenCV baseline reaches 3.09 %; measured 0.900 % (offset 0.827 px; deterministic, the
-    // same from the identity and from the truth's first pose: no IMU here). A tenth above it.
-    assert!(percent < 0.99, "ATE {percent} % of path");
+    // The OpenCV stereo baseline reaches 3.09 %, the mono one 1.83 %; measured 0.487 % (offset
+    // 0.935 px; 0.900 % before the local window and the KLT's brightness gain; deterministic,
+    // the same from the identity and from the truth's first pose: no IMU here). A tenth above.
+    assert!(percent < 0.54, "ATE {percent} % of path");
 }
 
 #[test]
@@ -76,9 +77,10 @@ fn euroc_hand_held_motion_beats_the_opencv_baseline() {
         &out.path().join("trajectory_cam0.tum"),
     );
     eprintln!("MH01 motion: ATE {percent:.3} % of path");
-    // The OpenCV baseline reaches 0.62 %; measured 0.493 % (deterministic; no IMU in this
+    // The OpenCV stereo baseline reaches 0.62 %, the mono one 0.30 %; measured 0.287 % (0.493 %
+    // before the local window and the KLT's brightness gain; deterministic; no IMU in this
     // excerpt, so the start is the identity, as it was). A tenth above it.
-    assert!(percent < 0.54, "ATE {percent} % of path");
+    assert!(percent < 0.32, "ATE {percent} % of path");
     // A well-calibrated rig: the offset stays near zero.
     let offset = summary["disparity_offset_px"].as_f64().expect("offset");
     assert!(offset.abs() < 0.3, "offset {offset} px");

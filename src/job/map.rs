@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 use std::path::Path;
 use std::time::Instant;
 
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Vector3};
 
 use crate::io::ply::write_cloud_ply;
 use crate::map::{MapPoint, Mesh, MeshParams, Octree, OctreeParams, PruneParams, extract_mesh};
@@ -75,16 +75,6 @@ impl Fusion {
     pub fn into_parts(self) -> (Octree, Rays) {
         (self.octree, self.rays.into_iter().collect())
     }
-}
-
-/// Map points turned by `c` about the world origin (positions, covariances).
-pub(super) fn turned_points(mut points: Vec<MapPoint>, c: &UnitQuaternion<f64>) -> Vec<MapPoint> {
-    let r = c.to_rotation_matrix().into_inner();
-    for p in &mut points {
-        p.p_in_world = c * p.p_in_world;
-        p.cov_in_world = r * p.cov_in_world * r.transpose();
-    }
-    points
 }
 
 /// The final map, written.

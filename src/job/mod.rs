@@ -122,6 +122,12 @@ pub struct Summary {
     /// Keyframes a monocular run culled as redundant (`keyframes` counts those it kept).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub keyframes_culled: Option<usize>,
+    /// Bundle adjustments of the stereo path's local window, and the points (landmarks seen
+    /// from two of its keyframes or more) each held on average.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub window_adjustments: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub window_mean_points: Option<f64>,
     /// Why a monocular run that never initialised did not (its last attempt's reason, or that
     /// no attempt was made).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -239,6 +245,14 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
         maps: None,
         relocalisations: None,
         keyframes_culled: None,
+        window_adjustments: Some(vo.window_reports.len()),
+        window_mean_points: (!vo.window_reports.is_empty()).then(|| {
+            vo.window_reports
+                .iter()
+                .map(|r| r.points as f64)
+                .sum::<f64>()
+                / vo.window_reports.len() as f64
+        }),
         not_initialised: None,
         inertial,
         gyro_bias_rad_s: vo.gyro_bias_rad_s().map(|b| [b.x, b.y, b.z]),

@@ -70,6 +70,8 @@ pub(super) fn run(
         maps: Some(vo.maps_started),
         relocalisations: Some(vo.relocalisations),
         keyframes_culled: Some(vo.keyframes_culled),
+        window_adjustments: None,
+        window_mean_points: None,
         not_initialised: vo.initialization_frame.is_none().then(|| {
             vo.last_init_failure
                 .clone()

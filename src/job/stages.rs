@@ -1,27 +1,32 @@
 //! The frames through four threads in a pipeline: a loader decodes the next frames' images (and
 //! enhances them), the front end rectifies them, matches them and builds the pyramid (the
 //! images alone decide those), the odometry runs on the caller's thread, and the map fuses the
-//! last tracked frame's points. Each stage keeps the order of the frames, so the results equal
-//! a serial run. (Two front ends on alternate frames kept the 2 cores busier but gave no more
-//! frames per second.)
+//! tracked frames' points once the local window has adjusted their poses. Each stage keeps the
+//! order of the frames, so the results equal a serial run. (Two front ends on alternate frames
+//! kept the 2 cores busier but gave no more frames per second.)
 
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::time::Instant;
 
 use image::GrayImage;
-use nalgebra::Vector3;
+use nalgebra::Isometry3;
 
 use super::Observer;
-use super::map::{Fusion, MAP_MAX_SIGMA_Z_M, MAP_STEP_PX, Rays, turned_points};
+use super::map::{Fusion, MAP_MAX_SIGMA_Z_M, MAP_STEP_PX, Rays};
 use crate::enhance::{EnhanceParams, Method};
 use crate::error::bad_input;
 use crate::io::euroc::SyncedFrame;
-use crate::map::{MapPoint, Octree};
-use crate::odometry::{FrontEnd, PreparedFrame, StereoOdometry};
+use crate::map::Octree;
+use crate::odometry::{FrontEnd, PreparedFrame, RectPoint, StereoOdometry, rect_points_in_world};
 
 /// The frames' points wait for the world's levelling (see `VoParams::level_at_first_gravity`)
 /// at most this many tracked frames; after them the world stays as it is.
 const MAX_WAIT_FOR_LEVEL_FRAMES: usize = 150;
+
+/// A tracked frame's points wait for the local window to adjust its pose (see
+/// [`StereoOdometry::settled_frames`]) at most this many frames (hovering over one spot takes no
+/// keyframe); a frame's points are about 0.5 MB.
+const MAX_PENDING_FRAMES: usize = 90;
 
 /// What the threads hand back besides the odometry's own record.
 pub(super) struct Ran {
@@ -35,8 +40,9 @@ pub(super) struct Ran {
 
 /// One frame's images, loaded (and enhanced), in the order of the odometry's cameras.
 pub(super) type Loaded = anyhow::Result<(i64, Vec<GrayImage>)>;
-/// One frame's points for the map, and the eye they were seen from.
-type FramePoints = (Vec<MapPoint>, Vector3<f64>);
+/// One frame's points for the map, in its rectified camera, and its pose (`world_from_rect`;
+/// the eye is its origin). The map thread moves them into the world.
+type FramePoints = (Vec<RectPoint>, Isometry3<f64>);
 
 /// Run every frame through the threads.
 ///
@@ -58,7 +64,9 @@ pub(super) fn run(
     let pool = enhance_pool()?;
     std::thread::scope(|scope| -> anyhow::Result<Ran> {
         let (frame_tx, frame_rx) = sync_channel(2);
-        let (map_tx, map_rx) = sync_channel::<FramePoints>(2);
+        // Room for a keyframe's worth of frames: they settle together when the next keyframe's
+        // adjustment comes, and the odometry should not wait for the map to fuse them.
+        let (map_tx, map_rx) = sync_channel::<FramePoints>(MAX_PENDING_FRAMES + 2);
         let (image_tx, image_rx) = sync_channel(2);
         let loader = scope.spawn(move || load(frames, cameras, method, &pool, &image_tx));
         let front = vo.front_end();
@@ -66,7 +74,11 @@ pub(super) fn run(
         let mapper = scope.spawn(move || {
             let mut fusion = Fusion::new(octree);
             let mut ms = 0.0;
-            for (points, eye) in map_rx {
+            for (points, pose) in map_rx {
+                let (points, eye) = (
+                    rect_points_in_world(&points, &pose),
+                    pose.translation.vector,
+                );
                 let t_map = Instant::now();
                 fusion.add(&points, eye);
                 ms += t_map.elapsed().as_secs_f64() * 1e3;
@@ -160,9 +172,19 @@ fn prepare(
     }
 }
 
-/// The odometry on every prepared frame, each tracked frame's points sent to the map. Until
-/// the first gravity measurement has levelled the world (half a second of tracked frames in),
-/// the frames' points wait here, then join the map turned as the poses were.
+/// A tracked frame's points in its rectified camera, waiting for the local window to adjust
+/// the frame's pose: the frame's index and its points.
+type Pending = (usize, Vec<RectPoint>);
+
+/// The pending frame's points with the frame's pose as it stands now.
+fn adjusted(vo: &StereoOdometry, (index, points): Pending) -> Option<FramePoints> {
+    Some((points, vo.frame_pose(index)?))
+}
+
+/// The odometry on every prepared frame, each tracked frame's points sent to the map once the
+/// local window has adjusted its pose ([`StereoOdometry::settled_frames`]), at the pose as it
+/// then stands. Until the first gravity measurement has levelled the world (half a second of tracked
+/// frames in), the frames' points wait here, then join the map turned as the poses were.
 fn track(
     vo: &mut StereoOdometry,
     frame_rx: Receiver<anyhow::Result<PreparedFrame>>,
@@ -170,6 +192,7 @@ fn track(
     observer: &dyn Observer,
 ) -> anyhow::Result<()> {
     let mut waiting: Vec<FramePoints> = Vec::new();
+    let mut pending: std::collections::VecDeque<Pending> = std::collections::VecDeque::new();
     'frames: for prepared in frame_rx {
         if observer.cancelled() {
             anyhow::bail!("cancelled");
@@ -182,30 +205,48 @@ fn track(
         if vo.world_settled() && !was_settled {
             // This frame levelled the world (or gave up): the points before it turn as the
             // poses did.
-            let turn = vo.levelling();
-            for (points, eye) in waiting.drain(..) {
-                let sent = match turn {
-                    Some(c) => (turned_points(points, &c), c * eye),
-                    None => (points, eye),
-                };
+            let turn = vo
+                .levelling()
+                .map(|c| Isometry3::from_parts(nalgebra::Translation3::identity(), c));
+            for (points, pose) in waiting.drain(..) {
+                let sent = (points, turn.map_or(pose, |c| c * pose));
                 if map_tx.send(sent).is_err() {
                     break 'frames;
                 }
             }
         }
         if !status.lost {
-            let points = vo.frame_points(MAP_STEP_PX, MAP_MAX_SIGMA_Z_M);
-            let eye = vo.eye_in_world();
-            if !vo.world_settled() {
-                waiting.push((points, eye));
-            } else if map_tx.send((points, eye)).is_err() {
+            pending.push_back((
+                vo.body_poses.len() - 1,
+                vo.frame_points_in_rect(MAP_STEP_PX, MAP_MAX_SIGMA_Z_M),
+            ));
+        }
+        let settled = vo.settled_frames();
+        while pending
+            .front()
+            .is_some_and(|p| p.0 < settled || pending.len() > MAX_PENDING_FRAMES)
+        {
+            let Some(p) = pending.pop_front() else {
                 break;
+            };
+            let Some(ready) = adjusted(vo, p) else {
+                continue;
+            };
+            if !vo.world_settled() {
+                waiting.push(ready);
+            } else if map_tx.send(ready).is_err() {
+                break 'frames;
             }
         }
         observer.frame_done(&status);
     }
-    // Never levelled (no gravity measurement in a short recording): as they are.
-    for sent in waiting {
+    // The last frames with their final poses; never levelled (no gravity measurement in a short
+    // recording): as they are.
+    let rest: Vec<FramePoints> = pending
+        .into_iter()
+        .filter_map(|p| adjusted(vo, p))
+        .collect();
+    for sent in waiting.into_iter().chain(rest) {
         if map_tx.send(sent).is_err() {
             break;
         }

@@ -159,6 +159,7 @@ impl FrontEnd {
                 disparity: ms(t1, t2),
                 tracks: ms(t2, t3),
                 motion: 0.0,
+                bundle: 0.0,
             },
         })
     }

@@ -59,6 +59,7 @@ impl StereoOdometry {
         for p in &mut self.body_poses {
             p.world_from_frame = turn * p.world_from_frame;
         }
+        self.window.turn(|pose| turn * pose);
         self.velocity_in_world_m_s = c * self.velocity_in_world_m_s;
         self.gravity_seen = self.gravity_seen.map(|g| c * g);
     }
@@ -216,6 +217,7 @@ impl StereoOdometry {
         for (_, pose) in self.recent.iter_mut() {
             *pose = turn(pose);
         }
+        self.window.turn(turn);
         self.velocity_in_world_m_s = c * self.velocity_in_world_m_s;
         self.gravity_seen = self.gravity_seen.map(|g| c * g);
     }

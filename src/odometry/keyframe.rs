@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use super::front_end::disparity_at;
 use super::stereo::StereoOdometry;
 use crate::stereo::DisparityMap;
-use crate::track::features::good_features;
+use crate::track::features::{FeatureParams, good_features};
 use crate::track::klt::{PointTemplates, Pyramid, Track, templates, track_with};
 
 /// Features tried with each set of KLT guesses before the frame's tracking.
@@ -134,31 +134,43 @@ impl StereoOdometry {
         if wins { predicted } else { last }
     }
 
-    /// Make the frame at `t_ns` the keyframe, with fresh features, when it has texture: enough
-    /// corners with a valid disparity (noise in open water makes corners, not matches), or no
-    /// keyframe yet. A blank frame keeps the old keyframe. Whether it was taken.
+    /// Make the frame at `t_ns` the keyframe when it has texture: enough corners with a valid
+    /// disparity (noise in open water makes corners, not matches), or no keyframe yet. A blank
+    /// frame keeps the old keyframe. Its features: the `carried` ones (the old keyframe's
+    /// inliers, under their ids, so that their landmarks are seen again), then fresh corners
+    /// away from them up to the feature budget. Whether it was taken.
     pub(super) fn take_keyframe(
         &mut self,
         t_ns: i64,
         pyramid: Pyramid,
         disparity: &DisparityMap,
+        carried: &[(u64, Vector2<f64>)],
     ) -> bool {
-        let features = good_features(pyramid.base(), &self.params.features, &[]);
+        let avoid: Vec<Vector2<f64>> = carried.iter().map(|c| c.1).collect();
+        let fresh_params = FeatureParams {
+            max_features: self
+                .params
+                .features
+                .max_features
+                .saturating_sub(carried.len()),
+            ..self.params.features
+        };
+        let features = good_features(pyramid.base(), &fresh_params, &avoid);
         let textured = features
             .iter()
-            .filter(|f| disparity_at(disparity, &f.pixel).is_some())
+            .map(|f| &f.pixel)
+            .chain(&avoid)
+            .filter(|p| disparity_at(disparity, p).is_some())
             .count()
             >= self.params.min_keyframe_features;
         if !(textured || self.keyframe.is_none()) {
             return false;
         }
-        let points: Vec<(u64, Vector2<f64>)> = features
-            .iter()
-            .map(|f| {
-                self.next_id += 1;
-                (self.next_id, f.pixel)
-            })
-            .collect();
+        let mut points: Vec<(u64, Vector2<f64>)> = carried.to_vec();
+        points.extend(features.iter().map(|f| {
+            self.next_id += 1;
+            (self.next_id, f.pixel)
+        }));
         // The replaced keyframe's measurement of the offset is committed, and the new
         // keyframe's frames use the updated estimate.
         self.offset.commit();

@@ -11,7 +11,10 @@
 //! keyframe (with fresh features) is taken when the inliers fall below `keyframe_inlier_ratio`
 //! of the keyframe's features that have a disparity or below `min_keyframe_inliers`, and only
 //! from a frame with texture (at least `min_keyframe_features` corners): through blank water
-//! the old keyframe stays.
+//! the old keyframe stays. The new keyframe keeps the old one's inlier features under their ids
+//! (fresh corners fill the rest), and a bundle adjustment over the last keyframes and the
+//! landmarks they share refines their poses (`window`); the frames measured from
+//! a keyframe move with it.
 //!
 //! Every frame's pose is first predicted: the rotation from the inertial aid (gyro integrated
 //! with the online bias, or the orientation sensor) or, without one, the previous frame's
@@ -32,6 +35,7 @@
 //! Frames where the motion cannot be estimated (too few tracks, no consensus) take the
 //! predicted pose: orientation from the IMU, position from the constant velocity (without an
 //! IMU, both from constant velocity), are marked lost, and the trajectory re-initialises from
+//! a new keyframe at the next frame.
 //!
 //! # Files
 //! - [`front_end`]: the per-frame work that depends on the images alone (rectification,
@@ -42,6 +46,9 @@
 //! - `keyframe`: the keyframe, its features' guesses in the next frame, taking a new one.
 //! - `solver`: the stereo solver (3D-3D pairs, RANSAC + Horn, LM, the disparity offset).
 //! - `inertial`: the inertial aid's glue (rotation prior, velocity, dead reckoning, gravity).
+//! - `window`: the local window of keyframes and landmarks and its bundle adjustment.
+//! - [`bundle`]: the bundle adjustment itself (monocular and stereo views, gyro priors), shared
+//!   with the monocular path.
 
 pub mod bundle;
 pub mod front_end;
@@ -51,6 +58,7 @@ pub mod mono;
 pub mod params;
 mod solver;
 mod stereo;
+mod window;
 
 use serde::Serialize;
 
@@ -59,7 +67,8 @@ use crate::stereo::rectify::RectifyError;
 pub use front_end::{FrontEnd, PreparedFrame, disparity_at};
 pub use mono::{MonoOdometry, MonoParams};
 pub use params::{MotionCost, VoParams};
-pub use stereo::StereoOdometry;
+pub use stereo::{RectPoint, StereoOdometry, rect_points_in_world};
+pub use window::{WindowParams, WindowReport};
 
 /// Time spent per stage, summed over the frames (milliseconds).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -68,6 +77,8 @@ pub struct StageMs {
     pub disparity: f64,
     pub tracks: f64,
     pub motion: f64,
+    /// The local window's bundle adjustments.
+    pub bundle: f64,
 }
 
 /// Where a frame's pose came from.

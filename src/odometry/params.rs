@@ -1,5 +1,6 @@
 //! The odometry's parameters.
 
+use super::window::WindowParams;
 use crate::geometry::lm::LmParams;
 use crate::geometry::ransac::RansacParams;
 use crate::imu::BiasParams;
@@ -52,6 +53,8 @@ pub struct VoParams {
     /// That first measurement spans this long (s): 1 mm of position noise tilts it by about
     /// 0.2 deg over 0.5 s (it falls with the square of the span).
     pub level_span_s: f64,
+    /// The local window's bundle adjustment at each keyframe.
+    pub window: WindowParams,
     pub seed: u64,
 }
 
@@ -83,6 +86,7 @@ impl Default for VoParams {
             tilt_deadband_rad: 0.5_f64.to_radians(),
             level_at_first_gravity: true,
             level_span_s: 0.5,
+            window: WindowParams::default(),
             seed: 1,
         }
     }

@@ -18,6 +18,8 @@ const OFFSET_ROUNDS: usize = 4;
 /// A track with the measured disparity at both ends (before the offset).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct Match {
+    /// The feature's id.
+    pub(super) id: u64,
     pub(super) from: Vector2<f64>,
     pub(super) disparity_from: f64,
     pub(super) to: Vector2<f64>,

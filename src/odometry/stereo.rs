@@ -13,6 +13,7 @@ use super::front_end::{FrontEnd, PreparedFrame, disparity_at};
 use super::keyframe::Keyframe;
 use super::params::VoParams;
 use super::solver::{Match, observations, refine_motion};
+use super::window::{LocalWindow, WindowReport};
 use super::{FrameStatus, OdometryError, PoseSource, StageMs};
 use crate::geometry::lm::{PointPair, RotationPrior};
 use crate::geometry::ransac::{RansacError, RansacFit, ransac_rigid, ransac_with_rotation};
@@ -54,11 +55,18 @@ pub struct StereoOdometry {
     /// The disparity offset; its estimate changes only when a keyframe is taken.
     pub(super) offset: DisparityOffsetEstimator,
     pub(super) keyframe: Option<Keyframe>,
+    /// The local window of keyframes and landmarks (bundle adjustment).
+    pub(super) window: LocalWindow,
+    /// Each frame's `rect_kf_from_rect`: its motion from the keyframe it was measured from
+    /// (the keyframes' adjustments move the frames with them).
+    pub(super) keyframe_from_frame: Vec<Isometry3<f64>>,
     /// The last frame's disparity and rectified reference image (for the map).
     pub(super) last_frame: Option<(DisparityMap, GrayImage)>,
     pub(super) next_id: u64,
     /// Keyframes taken so far.
     pub keyframes: usize,
+    /// Each adjustment of the local window.
+    pub window_reports: Vec<WindowReport>,
     pub(super) rng: ChaCha8Rng,
     pub stage_ms: StageMs,
     pub statuses: Vec<FrameStatus>,
@@ -98,6 +106,9 @@ impl StereoOdometry {
             last_bias_commit_ns: None,
             offset,
             keyframe: None,
+            window: LocalWindow::default(),
+            keyframe_from_frame: Vec::new(),
+            window_reports: Vec::new(),
             last_frame: None,
             next_id: 0,
             keyframes: 0,
@@ -136,6 +147,15 @@ impl StereoOdometry {
     /// depth standard deviation below `max_sigma_z_m`), with their covariances and intensities,
     /// for the map; empty before the first frame.
     pub fn frame_points(&self, step: usize, max_sigma_z_m: f64) -> Vec<MapPoint> {
+        rect_points_in_world(
+            &self.frame_points_in_rect(step, max_sigma_z_m),
+            &self.world_from_rect,
+        )
+    }
+
+    /// [`Self::frame_points`] in the frame's rectified reference camera, in single precision:
+    /// what waits for the local window to adjust the frame's pose.
+    pub fn frame_points_in_rect(&self, step: usize, max_sigma_z_m: f64) -> Vec<RectPoint> {
         let Some((disparity, image)) = &self.last_frame else {
             return Vec::new();
         };
@@ -150,15 +170,14 @@ impl StereoOdometry {
             .into_iter()
             .filter(|p| p.cov_in_rect[(2, 2)] <= max_var)
             .map(|p| {
-                let v = image
-                    .get_pixel_checked(p.pixel.x as u32, p.pixel.y as u32)
-                    .map_or(0, |px| px.0[0]);
-                MapPoint::from_rect(
-                    &self.world_from_rect,
-                    &p.p_in_rect,
-                    &p.cov_in_rect,
-                    [v, v, v],
-                )
+                let c = p.cov_in_rect.cast::<f32>();
+                RectPoint {
+                    p_in_rect: p.p_in_rect.cast::<f32>().into(),
+                    cov_upper: [c.m11, c.m12, c.m13, c.m22, c.m23, c.m33],
+                    gray: image
+                        .get_pixel_checked(p.pixel.x as u32, p.pixel.y as u32)
+                        .map_or(0, |px| px.0[0]),
+                }
             })
             .collect()
     }
@@ -227,6 +246,8 @@ impl StereoOdometry {
         let mut t3 = Instant::now();
         let mut new_keyframe = self.keyframe.is_none();
         let mut seen = None;
+        // The inlier features, which a new keyframe keeps (with a window to adjust).
+        let mut carried = Vec::new();
         // The keyframe is out of `self` while its frame is measured from it.
         if let Some(kf) = self.keyframe.take() {
             let tracks = self.track_keyframe(&kf, &pyramid, &prediction);
@@ -235,7 +256,12 @@ impl StereoOdometry {
             let matched = self.matches(&kf, &tracks, &disparity);
             status.correspondences = matched.len();
             match self.solve_motion(&kf, &matched, t_ns) {
-                Some(inliers) => status.inliers = inliers,
+                Some(inliers) => {
+                    status.inliers = inliers.len();
+                    if self.params.window.keyframes >= 2 {
+                        carried = inliers;
+                    }
+                }
                 None => {
                     status.lost = true;
                     status.source = if prediction.inertial_step.is_some() {
@@ -253,8 +279,14 @@ impl StereoOdometry {
             self.keyframe = Some(kf);
         }
         let t4 = Instant::now();
-        if new_keyframe && self.take_keyframe(t_ns, pyramid, &disparity) {
+        let mut bundle_ms = 0.0;
+        if new_keyframe && self.take_keyframe(t_ns, pyramid, &disparity, &carried) {
             status.keyframe = true;
+            let t = Instant::now();
+            if let Some(report) = self.adjust_window(self.body_poses.len()) {
+                self.window_reports.push(report);
+            }
+            bundle_ms = t.elapsed().as_secs_f64() * 1e3;
         } else if let (Some(kf), Some(last)) = (self.keyframe.as_mut(), seen) {
             kf.last_seen = last;
         }
@@ -266,8 +298,16 @@ impl StereoOdometry {
         let t5 = Instant::now();
         self.stage_ms.rectify += ms.rectify;
         self.stage_ms.disparity += ms.disparity;
-        self.stage_ms.tracks += ms.tracks + ((t3 - t2) + (t5 - t4)).as_secs_f64() * 1e3;
+        self.stage_ms.tracks += ms.tracks + ((t3 - t2) + (t5 - t4)).as_secs_f64() * 1e3 - bundle_ms;
         self.stage_ms.motion += (t4 - t3).as_secs_f64() * 1e3;
+        self.stage_ms.bundle += bundle_ms;
+        self.keyframe_from_frame.push(
+            self.keyframe
+                .as_ref()
+                .map_or_else(Isometry3::identity, |kf| {
+                    kf.world_from_rect.inverse() * self.world_from_rect
+                }),
+        );
         self.body_poses.push(StampedPose {
             t_ns,
             world_from_frame: self.world_from_rect * self.body_from_rect.inverse(),
@@ -338,6 +378,7 @@ impl StereoOdometry {
             .iter()
             .filter_map(|t| {
                 let m = Match {
+                    id: t.id,
                     from: t.from,
                     disparity_from: f64::from(disparity_at(&kf.disparity, &t.from)?),
                     to: t.to,
@@ -351,14 +392,14 @@ impl StereoOdometry {
 
     /// The motion from the keyframe: RANSAC (with the inertial rotation as a prior where there
     /// is one), the LM refinement, then this frame's measurement of the disparity offset and
-    /// the gyro bias's vision rotation. Sets the pose; the inlier count, or `None` when no
-    /// motion was found (lost).
+    /// the gyro bias's vision rotation. Sets the pose; the inliers (feature id and where this
+    /// frame sees it), or `None` when no motion was found (lost).
     fn solve_motion(
         &mut self,
         kf: &Keyframe,
         matched: &[(Match, (PointPair, Vector3<f64>))],
         t_ns: i64,
-    ) -> Option<usize> {
+    ) -> Option<Vec<(u64, Vector2<f64>)>> {
         let pairs: Vec<PointPair> = matched.iter().map(|(_, (p, _))| *p).collect();
         // The inertial rotation keyframe -> frame as a prior on `cur_from_kf`: the inverse
         // of `kf_from_cur = R Exp(e)` is `Exp(-e) Rᵀ = Rᵀ Exp(-R e)`.
@@ -400,7 +441,7 @@ impl StereoOdometry {
             let kf_from_cur = q * free.b_from_a.rotation.inverse() * q.inverse();
             aid.observe_vision(kf.t_ns, t_ns, &kf_from_cur);
         }
-        Some(inliers.len())
+        Some(inlier_matches.iter().map(|m| (m.id, m.to)).collect())
     }
 
     /// RANSAC over three points (Horn), and with a rotation prior also over one point with the
@@ -471,6 +512,35 @@ impl StereoOdometry {
         }
         self.previous = Some((t_ns, tracked || status.keyframe));
     }
+}
+
+/// A map point of a frame in its rectified reference camera, in single precision (40 bytes
+/// instead of a [`MapPoint`]'s 104).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RectPoint {
+    pub p_in_rect: [f32; 3],
+    /// The covariance's upper triangle, row by row (m²).
+    pub cov_upper: [f32; 6],
+    pub gray: u8,
+}
+
+/// Rectified-camera points moved into the world by `world_from_rect`.
+pub fn rect_points_in_world(
+    points: &[RectPoint],
+    world_from_rect: &Isometry3<f64>,
+) -> Vec<MapPoint> {
+    points
+        .iter()
+        .map(|p| {
+            let [a, b, c, d, e, f] = p.cov_upper.map(f64::from);
+            MapPoint::from_rect(
+                world_from_rect,
+                &Vector3::from(p.p_in_rect.map(f64::from)),
+                &nalgebra::Matrix3::new(a, b, c, b, d, e, c, e, f),
+                [p.gray; 3],
+            )
+        })
+        .collect()
 }
 
 /// A frame's predicted pose and what it came from.

@@ -11,6 +11,14 @@
 //! `fb_threshold_px` of its start (forward-backward check, Kalal et al. 2010), its window is
 //! textured (`min_eigen`, the smaller eigenvalue of `G` per window pixel), and its mean absolute
 //! residual is below `max_residual`.
+//!
+//! With [`KltParams::compensate_brightness`] the window's brightness constancy becomes
+//! `T ≈ α J + β` (Jin, Favaro and Soatto 2001): at each iteration `α` and `β` match the moved
+//! window's mean and standard deviation to the template's, and the residual is
+//! `T - (α J(x + g + v) + β)`. A rig's own lamp lights the reef from the camera, so a patch's
+//! brightness changes as the rig moves (the spot's falloff and the distance's square move over
+//! the reef); without the compensation half of a keyframe's features failed the
+//! forward-backward check within half a second of a simulated dive.
 
 use image::GrayImage;
 use nalgebra::{Matrix2, Vector2};
@@ -33,6 +41,8 @@ pub struct KltParams {
     pub min_eigen: f32,
     /// Largest mean absolute brightness residual at the end (gray levels).
     pub max_residual: f32,
+    /// Fit a gain and an offset of the window's brightness at each iteration (module docs).
+    pub compensate_brightness: bool,
 }
 
 impl Default for KltParams {
@@ -45,6 +55,7 @@ impl Default for KltParams {
             fb_threshold_px: 0.5,
             min_eigen: 0.5,
             max_residual: 20.0,
+            compensate_brightness: true,
         }
     }
 }
@@ -167,6 +178,12 @@ struct Template {
     values: Vec<f32>,
     grad: Vec<(f32, f32)>,
     inv: Matrix2<f32>,
+    /// For the brightness fit: the values' mean and sum of squares about it, and the sums
+    /// `Σ T ∇T` and `Σ ∇T`.
+    mean: f32,
+    spread: f32,
+    sum_tg: Vector2<f32>,
+    sum_g: Vector2<f32>,
 }
 
 /// The templates of one point at every level of a pyramid (`None` where the window is
@@ -307,7 +324,49 @@ fn template_at(a: &Level, p: Vector2<f64>, level: usize, params: &KltParams) -> 
         return None;
     }
     let inv = gm.try_inverse()?;
-    Some(Template { values, grad, inv })
+    let mean = values.iter().sum::<f32>() / n as f32;
+    let spread = values.iter().map(|v| (v - mean) * (v - mean)).sum();
+    let (mut sum_tg, mut sum_g) = (Vector2::zeros(), Vector2::zeros());
+    for (&v, &(ix, iy)) in values.iter().zip(&grad) {
+        sum_tg += Vector2::new(v * ix, v * iy);
+        sum_g += Vector2::new(ix, iy);
+    }
+    Some(Template {
+        values,
+        grad,
+        inv,
+        mean,
+        spread,
+        sum_tg,
+        sum_g,
+    })
+}
+
+/// One pass over the moved window for the brightness fit: the gain and offset `(α, β)` that
+/// give `α J + β` the template's mean and spread (`(1, mean difference)` for a flat window), and
+/// the Gauss-Newton right-hand side `Σ (T - α J - β) ∇T`, from the template's precomputed sums
+/// (the window is summed about the template's mean, which keeps the single-precision spread
+/// exact enough).
+fn brightness_step(t: &Template, moved: &[f32]) -> (f32, f32, Vector2<f32>) {
+    let n = moved.len().max(1) as f32;
+    let (mut s1, mut s2, mut sgx, mut sgy) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+    for (&m, &(ix, iy)) in moved.iter().zip(&t.grad) {
+        let d = m - t.mean;
+        s1 += d;
+        s2 += d * d;
+        sgx += d * ix;
+        sgy += d * iy;
+    }
+    let spread = s2 - s1 * s1 / n;
+    let gain = if spread > 1e-6 {
+        (t.spread / spread).sqrt()
+    } else {
+        1.0
+    };
+    let offset = t.mean - gain * (t.mean + s1 / n);
+    // Σ J ∇T = Σ d ∇T + mean Σ ∇T.
+    let sum_jg = Vector2::new(sgx, sgy) + t.sum_g * t.mean;
+    (gain, offset, t.sum_tg - sum_jg * gain - t.sum_g * offset)
 }
 
 /// Gauss-Newton refinement of the displacement at one level: the step `v` added to the guess
@@ -327,19 +386,28 @@ fn iterate(
     let pl = Vector2::new(p.x as f32 / scale, p.y as f32 / scale);
     let mut v = Vector2::<f32>::zeros();
     let mut residual = f32::INFINITY;
+    let mut fit = None;
     for _ in 0..params.max_iterations {
         if !window(&b.img, pl.x + g.x + v.x, pl.y + g.y + v.y, r, moved) {
             return None;
         }
-        let mut bvec = Vector2::<f32>::zeros();
-        let mut abs_sum = 0.0;
-        for ((&tv, &mv), &(ix, iy)) in t.values.iter().zip(moved.iter()).zip(&t.grad) {
-            let e = tv - mv;
-            abs_sum += e.abs();
-            bvec.x += e * ix;
-            bvec.y += e * iy;
-        }
-        residual = abs_sum / n as f32;
+        let bvec = if params.compensate_brightness {
+            // The residual is summed once, after the last iteration.
+            let (gain, offset, bvec) = brightness_step(t, moved);
+            fit = Some((gain, offset));
+            bvec
+        } else {
+            let mut bvec = Vector2::<f32>::zeros();
+            let mut abs_sum = 0.0;
+            for ((&tv, &mv), &(ix, iy)) in t.values.iter().zip(moved.iter()).zip(&t.grad) {
+                let e = tv - mv;
+                abs_sum += e.abs();
+                bvec.x += e * ix;
+                bvec.y += e * iy;
+            }
+            residual = abs_sum / n as f32;
+            bvec
+        };
         let step = t.inv * bvec;
         v += step;
         if !(v.x.is_finite() && v.y.is_finite()) {
@@ -348,6 +416,16 @@ fn iterate(
         if step.norm() < params.epsilon_px {
             break;
         }
+    }
+    // The residual of the last window sampled, as the plain loop measures it.
+    if let Some((gain, offset)) = fit {
+        let abs_sum: f32 = t
+            .values
+            .iter()
+            .zip(moved.iter())
+            .map(|(&tv, &mv)| (tv - (gain * mv + offset)).abs())
+            .sum();
+        residual = abs_sum / n as f32;
     }
     Some((v, residual))
 }
@@ -477,6 +555,69 @@ mod tests {
                 fresh
             );
         }
+    }
+
+    #[test]
+    fn brightness_compensation_tracks_through_a_lamps_falloff() {
+        // The next frame moved and lit differently: a gain falling from 1.3 to 0.7 across the
+        // image and an offset, as a rig's lamp does when it moves over the reef.
+        let (a, mut b) = shifted_pair(320, 240, 2.6, -1.4, 8);
+        for (x, _, p) in b.enumerate_pixels_mut() {
+            let gain = 1.3 - 0.6 * x as f32 / 320.0;
+            p.0[0] = (f32::from(p.0[0]) * gain - 12.0).round().clamp(0.0, 255.0) as u8;
+        }
+        let (pa, pb) = (Pyramid::new(&a, 3), Pyramid::new(&b, 3));
+        let feats = good_features(pa.base(), &FeatureParams::default(), &[]);
+        let points: Vec<(u64, Vector2<f64>)> = feats
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (i as u64, f.pixel))
+            .collect();
+        let outcome = |compensate_brightness: bool| {
+            let params = KltParams {
+                compensate_brightness,
+                ..KltParams::default()
+            };
+            let tracks = track(&pa, &pb, &points, None, &params);
+            let mut errs: Vec<f64> = tracks
+                .iter()
+                .map(|t| ((t.to - t.from) - Vector2::new(2.6, -1.4)).norm())
+                .collect();
+            errs.sort_by(f64::total_cmp);
+            (tracks.len(), errs.get(errs.len() / 2).copied())
+        };
+        let (kept, err) = outcome(true);
+        let (kept_plain, _) = outcome(false);
+        assert!(kept * 10 > points.len() * 9, "{kept} of {}", points.len());
+        assert!(err.is_some_and(|e| e < 0.05), "median error {err:?} px");
+        assert!(kept_plain < kept, "{kept_plain} vs {kept}");
+        // Without a change of brightness the fit is the identity: the same tracks as the plain
+        // tracker, to rounding.
+        let (a, b) = shifted_pair(320, 240, 2.6, -1.4, 8);
+        let (pa, pb) = (Pyramid::new(&a, 3), Pyramid::new(&b, 3));
+        let with = track(&pa, &pb, &points, None, &KltParams::default());
+        let plain = track(
+            &pa,
+            &pb,
+            &points,
+            None,
+            &KltParams {
+                compensate_brightness: false,
+                ..KltParams::default()
+            },
+        );
+        let common = with
+            .iter()
+            .filter_map(|t| plain.iter().find(|u| u.id == t.id).map(|u| (t, u)))
+            .collect::<Vec<_>>();
+        assert!(common.len() * 10 > with.len() * 9);
+        let mut d: Vec<f64> = common.iter().map(|(t, u)| (t.to - u.to).norm()).collect();
+        d.sort_by(f64::total_cmp);
+        assert!(
+            d[d.len() / 2] < 0.02,
+            "median difference {} px",
+            d[d.len() / 2]
+        );
     }
 
     #[test]

@@ -118,7 +118,15 @@ impl Default for MonoParams {
                 max_features: 800,
                 ..FeatureParams::default()
             },
-            klt: KltParams::default(),
+            // The brightness compensation that the stereo path tracks with helps the simulated
+            // dives here too (0.188 -> 0.143 % on the default one) but lets EuRoC MH01 and
+            // KITTI initialise a frame or two earlier, on pairs that give a poorer start
+            // (0.276 -> 0.68 %, 0.796 -> 0.98 %): off until the initialisation no longer
+            // hangs on that (benches/runs/2026-12-20-stereo-ba.md).
+            klt: KltParams {
+                compensate_brightness: false,
+                ..KltParams::default()
+            },
             init: InitParams {
                 parallax_rank: Some(50),
                 epipolar_max_ratio: Some(0.40),
