@@ -6,6 +6,7 @@
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use super::stereo::StereoOdometry;
+use crate::geometry::lm::RotationPrior;
 use crate::imu::{BodyRotation, InertialAid};
 
 /// Gravity in the world frame (z up; the world is gravity-aligned whenever an accelerometer
@@ -21,7 +22,7 @@ const GRAVITY_SMOOTHING: f64 = 0.1;
 impl StereoOdometry {
     /// Whether the world frame is final: the first gravity measurement has levelled it (see
     /// `VoParams::level_at_first_gravity`), or nothing will (no accelerometer, levelling off,
-    /// or [`Self::give_up_levelling`]). Until then the poses and [`Self::frame_points`] may
+    /// or [`Self::give_up_levelling`]). Until then the poses and [`Self::frame_points_in_rect`] may
     /// still turn by [`Self::levelling`].
     pub fn world_settled(&self) -> bool {
         self.levelled
@@ -80,6 +81,19 @@ impl StereoOdometry {
         Some(BodyRotation {
             body0_from_body1: q.inverse() * r.body0_from_body1 * q,
             cov_rad2: a * r.cov_rad2 * a.transpose(),
+        })
+    }
+
+    /// The inertial rotation between two frame times as a prior on `rect1_from_rect0` (the
+    /// motion a solve from the frame at `t0_ns` estimates): the inverse of
+    /// `rect0_from_rect1 = R Exp(e)` is `Exp(-e) Rᵀ = Rᵀ Exp(-R e)`.
+    pub(super) fn rotation_prior(&self, t0_ns: i64, t1_ns: i64) -> Option<RotationPrior> {
+        self.rect_rotation(t0_ns, t1_ns).map(|r| {
+            let m = r.body0_from_body1.to_rotation_matrix().into_inner();
+            RotationPrior {
+                rotation: r.body0_from_body1.inverse(),
+                cov_rad2: m * r.cov_rad2 * m.transpose(),
+            }
         })
     }
 

@@ -3,7 +3,7 @@
 //! inertial rotation known), the LM refinement on the inliers' reprojection error, and the
 //! disparity offset's measurement from the same inliers.
 
-use nalgebra::{Isometry3, Matrix3, Vector2, Vector3};
+use nalgebra::{Isometry3, Vector2, Vector3};
 
 use super::params::{MotionCost, VoParams};
 use super::stereo::StereoOdometry;
@@ -64,8 +64,7 @@ pub(super) fn observations(
     inliers: &[(PointPair, Vector3<f64>)],
 ) -> Vec<StereoObservation> {
     let camera = geometry.projection();
-    let (sp, sd) = (params.error_model.sigma_px, params.error_model.sigma_d_px);
-    let cov_observed = Matrix3::from_diagonal(&Vector3::new(sp * sp, sp * sp, sd * sd));
+    let cov_observed = params.error_model.observation_covariance();
     inliers
         .iter()
         .map(|(p, o)| StereoObservation {

@@ -143,18 +143,11 @@ impl StereoOdometry {
         Vector3::new((px.x - g.cx) / g.focal_px, (px.y - g.cy) / g.focal_px, 1.0)
     }
 
-    /// The last frame's points in the world (every `step`-th pixel with a valid disparity and a
-    /// depth standard deviation below `max_sigma_z_m`), with their covariances and intensities,
-    /// for the map; empty before the first frame.
-    pub fn frame_points(&self, step: usize, max_sigma_z_m: f64) -> Vec<MapPoint> {
-        rect_points_in_world(
-            &self.frame_points_in_rect(step, max_sigma_z_m),
-            &self.world_from_rect,
-        )
-    }
-
-    /// [`Self::frame_points`] in the frame's rectified reference camera, in single precision:
-    /// what waits for the local window to adjust the frame's pose.
+    /// The last frame's points for the map in its rectified reference camera (every `step`-th
+    /// pixel with a valid disparity and a depth standard deviation below `max_sigma_z_m`), with
+    /// their covariances and intensities, in single precision: what waits for the local window
+    /// to adjust the frame's pose ([`rect_points_in_world`] moves them into the world); empty
+    /// before the first frame.
     pub fn frame_points_in_rect(&self, step: usize, max_sigma_z_m: f64) -> Vec<RectPoint> {
         let Some((disparity, image)) = &self.last_frame else {
             return Vec::new();
@@ -180,11 +173,6 @@ impl StereoOdometry {
                 }
             })
             .collect()
-    }
-
-    /// The reference camera's position (the eye of the last frame's points).
-    pub fn eye_in_world(&self) -> Vector3<f64> {
-        self.world_from_rect.translation.vector
     }
 
     /// The disparity offset the current keyframe's frames are measured with (px).
@@ -401,15 +389,8 @@ impl StereoOdometry {
         t_ns: i64,
     ) -> Option<Vec<(u64, Vector2<f64>)>> {
         let pairs: Vec<PointPair> = matched.iter().map(|(_, (p, _))| *p).collect();
-        // The inertial rotation keyframe -> frame as a prior on `cur_from_kf`: the inverse
-        // of `kf_from_cur = R Exp(e)` is `Exp(-e) Rᵀ = Rᵀ Exp(-R e)`.
-        let prior = self.rect_rotation(kf.t_ns, t_ns).map(|r| {
-            let m = r.body0_from_body1.to_rotation_matrix().into_inner();
-            RotationPrior {
-                rotation: r.body0_from_body1.inverse(),
-                cov_rad2: m * r.cov_rad2 * m.transpose(),
-            }
-        });
+        // The inertial rotation keyframe -> frame as a prior on `cur_from_kf`.
+        let prior = self.rotation_prior(kf.t_ns, t_ns);
         let fit = self.consensus(&pairs, prior.as_ref()).ok()?;
         let (inlier_matches, inliers): (Vec<Match>, Vec<(PointPair, Vector3<f64>)>) = matched
             .iter()

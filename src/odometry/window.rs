@@ -18,14 +18,13 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-use nalgebra::{Isometry3, Matrix3, Vector3};
+use nalgebra::{Isometry3, Vector3};
 
 use super::bundle::{
     BundleObservation, BundleParams, BundleProblem, BundleReport, Measured, RelativeRotation,
     bundle_adjust, stereo_residual,
 };
 use super::stereo::StereoOdometry;
-use crate::geometry::lm::RotationPrior;
 
 /// A new keyframe seeing fewer of the window's landmarks than this starts a new window.
 const MIN_SHARED_LANDMARKS: usize = 12;
@@ -138,12 +137,13 @@ impl StereoOdometry {
         if shared < MIN_SHARED_LANDMARKS {
             self.window = LocalWindow::default();
         }
+        let camera = self.geometry.projection();
         let mut views = Vec::new();
         for ((id, _), p) in kf.points.iter().zip(&kf.points_in_rect) {
             let Some(p) = p else {
                 continue;
             };
-            let Some(observed) = self.geometry.projection().project(p) else {
+            let Some(observed) = camera.project(p) else {
                 continue;
             };
             views.push((*id, observed));
@@ -180,15 +180,7 @@ impl StereoOdometry {
     /// that do not fit culled.
     fn solve_window(&mut self) -> WindowReport {
         let wp = self.params.window;
-        let (sp, sd) = (
-            self.params.error_model.sigma_px,
-            self.params.error_model.sigma_d_px,
-        );
-        let information = Matrix3::from_diagonal(&Vector3::new(
-            1.0 / (sp * sp),
-            1.0 / (sp * sp),
-            1.0 / (sd * sd),
-        ));
+        let information = self.params.error_model.observation_information();
         let win = &self.window;
         // Landmarks seen at least twice in the window, in id order.
         let mut count: BTreeMap<u64, usize> = BTreeMap::new();
@@ -229,16 +221,11 @@ impl StereoOdometry {
         if self.inertial.as_ref().is_some_and(|a| a.has_gyro()) {
             for i in 1..win.keyframes.len() {
                 let (a, b) = (&win.keyframes[i - 1], &win.keyframes[i]);
-                if let Some(r) = self.rect_rotation(a.t_ns, b.t_ns) {
-                    // `rect_a_from_rect_b = R Exp(e)`: its inverse, as on the frames' solves.
-                    let m = r.body0_from_body1.to_rotation_matrix().into_inner();
+                if let Some(prior) = self.rotation_prior(a.t_ns, b.t_ns) {
                     problem.rotation_priors.push(RelativeRotation {
                         from: i - 1,
                         to: i,
-                        prior: RotationPrior {
-                            rotation: r.body0_from_body1.inverse(),
-                            cov_rad2: m * r.cov_rad2 * m.transpose(),
-                        },
+                        prior,
                     });
                 }
             }

@@ -25,6 +25,24 @@ pub struct ErrorModel {
     pub sigma_px: f64,
 }
 
+impl ErrorModel {
+    /// The covariance of one measured `(x, y, d)`: `diag(σ_px², σ_px², σ_d²)`.
+    pub fn observation_covariance(&self) -> Matrix3<f64> {
+        let (sp, sd) = (self.sigma_px, self.sigma_d_px);
+        Matrix3::from_diagonal(&Vector3::new(sp * sp, sp * sp, sd * sd))
+    }
+
+    /// Its inverse, `diag(1 / σ_px², 1 / σ_px², 1 / σ_d²)`.
+    pub fn observation_information(&self) -> Matrix3<f64> {
+        let (sp, sd) = (self.sigma_px, self.sigma_d_px);
+        Matrix3::from_diagonal(&Vector3::new(
+            1.0 / (sp * sp),
+            1.0 / (sp * sp),
+            1.0 / (sd * sd),
+        ))
+    }
+}
+
 impl Default for ErrorModel {
     fn default() -> Self {
         Self {
