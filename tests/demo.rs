@@ -55,17 +55,18 @@ fn the_default_dive_end_to_end() {
     let cloud_mm = v["surface_error_mean_m"].as_f64().unwrap() * 1e3;
     let mesh_mm = v["mesh_surface_error_mean_m"].as_f64().unwrap() * 1e3;
     eprintln!("ATE {ate:.4} % of path, cloud {cloud_mm:.2} mm, mesh {mesh_mm:.2} mm");
-    // Measured: ATE 0.033 % of path, cloud 6.01 mm, mesh 5.66 mm with the local window and the
-    // KLT's brightness gain (0.125 %, 6.11 and 5.30 mm before them). The run is deterministic,
-    // but a change anywhere moves these (seeds 2, 4, 5: 0.082, 0.030, 0.039 %): the bounds sit
-    // above by a third for the ATE, a tenth for the surfaces.
-    assert!(ate < 0.043, "ATE {ate} % of path");
+    // Measured: ATE 0.0186 % of path, cloud 5.91 mm, mesh 5.46 mm with the window's gravity
+    // priors (0.033 %, 6.01 and 5.66 mm before them; 0.125 %, 6.11 and 5.30 mm before the local
+    // window and the KLT's brightness gain). The run is deterministic, but a change anywhere
+    // moves these (seeds 2, 4, 5: 0.061, 0.031, 0.044 %): the bounds sit above by a third for
+    // the ATE, a tenth for the surfaces.
+    assert!(ate < 0.025, "ATE {ate} % of path");
     assert!(
-        cloud_mm < 6.6,
+        cloud_mm < 6.5,
         "cloud {cloud_mm} mm from the true surface on average"
     );
     assert!(
-        mesh_mm < 6.25,
+        mesh_mm < 6.0,
         "mesh {mesh_mm} mm from the true surface on average"
     );
     assert!(v["points"].as_u64().unwrap() > 150_000, "{}", v["points"]);

@@ -264,6 +264,39 @@ impl InertialAid {
             }
         }
     }
+
+    /// Up (unit) in the body frame at the camera time `t_ns`, as the sensor sees it.
+    ///
+    /// For a gyro + accelerometer: the mean specific force over the `span_ns` before `t_ns`,
+    /// every sample turned into the IMU frame at `t_ns` by the gyro (the preintegrated velocity
+    /// change over its time, turned by the preintegrated rotation), when its norm is within 3 %
+    /// of g. The rig's mean acceleration over the span and the accelerometer bias tilt it, by
+    /// about `|a| / g` each. For an orientation sensor: the up of its absolute orientation at
+    /// `t_ns`.
+    ///
+    /// `None` without samples there, or when the rig accelerates too much.
+    pub fn up_in_body(&self, t_ns: i64, span_ns: i64) -> Option<Vector3<f64>> {
+        let up_in_imu = match &self.data {
+            InertialData::Gyro(_) => {
+                let pre = self.preintegrated(t_ns - span_ns.max(1), t_ns)?;
+                if pre.dt_s <= 0.0 {
+                    return None;
+                }
+                let f = pre.imu0_from_imu1.inverse() * pre.delta_v_m_s / pre.dt_s;
+                let g = super::GRAVITY_M_S2;
+                if (f.norm() - g).abs() > 0.03 * g {
+                    return None;
+                }
+                f.normalize()
+            }
+            InertialData::Orientation(samples) => {
+                let tau = t_ns + self.calib.time_offset_ns;
+                let world_from_sensor = orientation_at(samples, tau, self.max_gap_ns).ok()?;
+                world_from_sensor.inverse() * Vector3::z()
+            }
+        };
+        Some(self.body_from_imu() * up_in_imu)
+    }
 }
 
 /// A start window is still enough when its samples spread about their mean by at most this
@@ -391,6 +424,62 @@ mod tests {
             .level_start(0, 500_000_000, 1_000_000_000)
             .expect("level");
         assert!(tilt_error(&biased) > 0.005 && tilt_error(&biased) < 0.02);
+    }
+
+    #[test]
+    fn up_in_body_follows_a_turning_rig_and_rejects_a_hard_push() {
+        let body_from_imu = UnitQuaternion::from_euler_angles(0.3, -1.2, 2.0);
+        let world_from_body =
+            |t: f64| UnitQuaternion::from_euler_angles(0.1 + 0.4 * t, -0.2 + 0.3 * t, 0.5 * t);
+        let world_from_imu = |t: f64| world_from_body(t) * body_from_imu;
+        let up = |t: f64| world_from_body(t).inverse() * Vector3::z();
+        let aid_of = |accel: &dyn Fn(f64) -> Vector3<f64>| {
+            InertialAid::new(
+                InertialData::Gyro(samples_of(world_from_imu, accel, Vector3::zeros())),
+                calib(ImuKind::GyroAccel, body_from_imu),
+                BiasParams::default(),
+            )
+        };
+        // Turning at about 0.7 rad/s over the 1 s span: the gyro turns every sample into the
+        // frame at its end.
+        let aid = aid_of(&|_| Vector3::zeros());
+        for t_s in [1.0, 1.5, 2.9] {
+            let t_ns = (t_s * 1e9) as i64;
+            let measured = aid.up_in_body(t_ns, 1_000_000_000).expect("covered");
+            assert!(
+                measured.angle(&up(t_s)) < 2e-3,
+                "{}",
+                measured.angle(&up(t_s))
+            );
+        }
+        // A mean sideways acceleration of 0.1 m/s² tilts it by about 0.1 / 9.81 rad.
+        let aid = aid_of(&|_| Vector3::new(0.1, 0.0, 0.0));
+        let measured = aid
+            .up_in_body(2_000_000_000, 1_000_000_000)
+            .expect("covered");
+        let tilt = measured.angle(&up(2.0));
+        assert!((tilt - 0.1 / 9.81).abs() < 2e-3, "{tilt}");
+        // A push of 1 m/s² upwards (10 % of g) is no measurement of up; nor is a time without
+        // samples.
+        let aid = aid_of(&|_| Vector3::new(0.0, 0.0, 1.0));
+        assert!(aid.up_in_body(2_000_000_000, 1_000_000_000).is_none());
+        assert!(aid.up_in_body(9_000_000_000, 1_000_000_000).is_none());
+        // An orientation sensor: the up of its orientation at that time.
+        let samples = (0..=300)
+            .map(|k| OrientationSample {
+                t_ns: k * 10_000_000,
+                world_from_sensor: world_from_imu(k as f64 * 0.01),
+            })
+            .collect();
+        let aid = InertialAid::new(
+            InertialData::Orientation(samples),
+            calib(ImuKind::Orientation, body_from_imu),
+            BiasParams::default(),
+        );
+        let measured = aid
+            .up_in_body(1_500_000_000, 1_000_000_000)
+            .expect("covered");
+        assert!(measured.angle(&up(1.5)) < 1e-9);
     }
 
     #[test]

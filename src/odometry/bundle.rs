@@ -1,7 +1,7 @@
 //! Windowed bundle adjustment, shared by the monocular and the stereo / trinocular paths:
 //! camera poses and 3D points refined together on their reprojection errors (and the IMU's
-//! relative rotations between poses, where the rig has them), Levenberg-Marquardt with the
-//! points eliminated by the Schur complement.
+//! relative rotations between poses and the accelerometer's gravity direction, where the rig
+//! has them), Levenberg-Marquardt with the points eliminated by the Schur complement.
 //!
 //! Unknowns: for each pose not fixed, `cam_from_world = (R, t)` with the left perturbation of
 //! [`crate::geometry::lm`] (`R <- Exp(w) R`, `t <- t + dt`, the 6 parameters `(w, dt)`), and for
@@ -26,6 +26,12 @@
 //! `r_p = Log(R_pᵀ R_to R_fromᵀ)`; under the left perturbation
 //! `dr_p/dw_to = Jr⁻¹(r_p) R_from R_toᵀ` and `dr_p/dw_from = -Jr⁻¹(r_p)` (also checked against
 //! central differences).
+//!
+//! A gravity-direction prior ([`GravityDirection`], the accelerometer's "up" `a` in one camera,
+//! `R u = a + e`, `e ~ N(0, σ² I)` with `u` the world's up) adds `|R u - a|² / σ²`; under the
+//! left perturbation `d(R u - a)/dw = -[R u]x` (checked against central differences). Along `a`
+//! the residual is of second order, so it constrains the two tilt angles and leaves the heading
+//! free.
 //!
 //! The cost is `sum rho(rᵀ W r)` with `rho` the Huber loss of the Mahalanobis distance at
 //! [`BundleParams::huber`] (iteratively reweighted), plus the priors. Each iteration builds the
@@ -111,6 +117,36 @@ impl RelativeRotation {
     }
 }
 
+/// The accelerometer's "up" seen from one pose: `R up_in_world = up_in_cam + e`,
+/// `e ~ N(0, I / information)` (module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GravityDirection {
+    /// Index into [`BundleProblem::cam_from_world`].
+    pub pose: usize,
+    /// The world's up (unit).
+    pub up_in_world: Vector3<f64>,
+    /// Up as measured, in the camera (unit).
+    pub up_in_cam: Vector3<f64>,
+    /// `1 / σ²` (rad⁻²).
+    pub information: f64,
+}
+
+impl GravityDirection {
+    /// `R up_in_world - up_in_cam`.
+    pub fn residual(&self, pose: &Isometry3<f64>) -> Vector3<f64> {
+        pose.rotation * self.up_in_world - self.up_in_cam
+    }
+
+    /// `d residual / d w` (the translation does not enter).
+    pub fn jacobian(&self, pose: &Isometry3<f64>) -> Matrix3<f64> {
+        -hat(&(pose.rotation * self.up_in_world))
+    }
+
+    fn cost(&self, pose: &Isometry3<f64>) -> f64 {
+        self.residual(pose).norm_squared() * self.information
+    }
+}
+
 /// Poses, points and what sees what; refined in place by [`bundle_adjust`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct BundleProblem {
@@ -123,6 +159,7 @@ pub struct BundleProblem {
     /// no part).
     pub stereo: Option<StereoProjection>,
     pub rotation_priors: Vec<RelativeRotation>,
+    pub gravity_priors: Vec<GravityDirection>,
 }
 
 impl BundleProblem {
@@ -139,6 +176,7 @@ impl BundleProblem {
             observations: Vec::new(),
             stereo: None,
             rotation_priors: Vec::new(),
+            gravity_priors: Vec::new(),
         }
     }
 }
@@ -289,6 +327,9 @@ fn cost(problem: &BundleProblem, active: &[bool], params: &BundleParams) -> Opti
             &problem.cam_from_world[p.to],
         );
     }
+    for p in &problem.gravity_priors {
+        c += p.cost(&problem.cam_from_world[p.pose]);
+    }
     Some((c, sq))
 }
 
@@ -362,6 +403,18 @@ fn normal_equations(
                 block += jaw * jb;
             }
         }
+    }
+    for prior in &problem.gravity_priors {
+        let Some(s) = slot[prior.pose] else {
+            continue;
+        };
+        let pose = &problem.cam_from_world[prior.pose];
+        let (r, j) = (prior.residual(pose), prior.jacobian(pose));
+        let jw = j.transpose() * prior.information;
+        let mut g = n.g_c.fixed_rows_mut::<3>(6 * s);
+        g += jw * r;
+        let mut block = n.b.fixed_view_mut::<3, 3>(6 * s, 6 * s);
+        block += jw * j;
     }
     n
 }
@@ -451,6 +504,9 @@ pub fn bundle_adjust(problem: &mut BundleProblem, params: &BundleParams) -> Bund
     problem
         .rotation_priors
         .retain(|p| p.from < poses && p.to < poses && p.from != p.to);
+    problem
+        .gravity_priors
+        .retain(|p| p.pose < poses && p.information.is_finite() && p.information > 0.0);
     let active: Vec<bool> = problem
         .observations
         .iter()
@@ -479,7 +535,7 @@ pub fn bundle_adjust(problem: &mut BundleProblem, params: &BundleParams) -> Bund
         iterations: 0,
         active: n_active,
     };
-    if n_active == 0 && problem.rotation_priors.is_empty() {
+    if n_active == 0 && problem.rotation_priors.is_empty() && problem.gravity_priors.is_empty() {
         return report;
     }
     let mut lambda = params.initial_lambda;
@@ -830,13 +886,10 @@ mod tests {
         assert!(t > 1e-4, "{t} m");
     }
 
-    #[test]
-    fn relative_rotation_priors_hold_the_rotations_the_views_leave_free() {
-        // Views a thousand times less certain than their error model and a gyro ten thousand
-        // times more: the relative rotations decide the orientations.
-        let truth = scene(51, 3, 60, true);
-        let mut problem = perturbed(&truth, 5, 0.02, 0.0);
-        let mut rng = ChaCha8Rng::seed_from_u64(6);
+    /// Stereo views moved by up to half a pixel (0.4 px in disparity) and made a million times
+    /// less certain than their error model: they no longer decide the orientations.
+    fn weaken_views(problem: &mut BundleProblem, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         for o in &mut problem.observations {
             if let Measured::Stereo {
                 observed,
@@ -851,6 +904,15 @@ mod tests {
                 *information *= 1e-6;
             }
         }
+    }
+
+    #[test]
+    fn relative_rotation_priors_hold_the_rotations_the_views_leave_free() {
+        // Views a thousand times less certain than their error model and a gyro ten thousand
+        // times more: the relative rotations decide the orientations.
+        let truth = scene(51, 3, 60, true);
+        let mut problem = perturbed(&truth, 5, 0.02, 0.0);
+        weaken_views(&mut problem, 6);
         problem.rotation_priors = (1..3)
             .map(|i| RelativeRotation {
                 from: i - 1,
@@ -874,6 +936,107 @@ mod tests {
         let (_, r_without) = max_pose_error(&without.cam_from_world, &truth.cam_from_world);
         assert!(r_with < 1e-5, "{r_with} rad");
         assert!(r_with < 0.1 * r_without, "{r_with} vs {r_without}");
+    }
+
+    #[test]
+    fn gravity_direction_jacobian_equals_central_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for _ in 0..20 {
+            let c = pose(&mut rng, 3.0);
+            let prior = GravityDirection {
+                pose: 0,
+                up_in_world: Vector3::z(),
+                up_in_cam: Vector3::new(0.1, -0.9, 0.2).normalize(),
+                information: 1.0,
+            };
+            let j = prior.jacobian(&c);
+            let h = 1e-6;
+            for k in 0..3 {
+                let mut d = [0.0; 6];
+                d[k] = h;
+                let num = (prior.residual(&stepped(&c, &d, 1.0))
+                    - prior.residual(&stepped(&c, &d, -1.0)))
+                    / (2.0 * h);
+                assert!((num - j.column(k)).norm() <= 1e-8, "column {k}");
+            }
+            // The translation does not enter.
+            let moved = stepped(&c, &[0.0, 0.0, 0.0, 0.3, -0.2, 0.1], 1.0);
+            assert_eq!(prior.residual(&moved), prior.residual(&c));
+        }
+    }
+
+    /// Each pose's tilt away from the truth (rad): the angle between its up and the truth's.
+    fn max_tilt_error(a: &[Isometry3<f64>], b: &[Isometry3<f64>]) -> f64 {
+        a.iter().zip(b).fold(0.0, |m, (a, b)| {
+            f64::max(
+                m,
+                (a.rotation * Vector3::z()).angle(&(b.rotation * Vector3::z())),
+            )
+        })
+    }
+
+    #[test]
+    fn gravity_priors_hold_the_tilt_the_views_leave_free_and_not_the_heading() {
+        // Noisy views a million times less certain than their error model: the accelerometer's
+        // up (exact, 1e-4 rad) decides the tilt of every free pose.
+        let truth = scene(52, 3, 60, true);
+        let mut problem = perturbed(&truth, 9, 0.02, 0.0);
+        weaken_views(&mut problem, 10);
+        problem.gravity_priors = truth
+            .cam_from_world
+            .iter()
+            .enumerate()
+            .map(|(i, c)| GravityDirection {
+                pose: i,
+                up_in_world: Vector3::z(),
+                up_in_cam: c.rotation * Vector3::z(),
+                information: 1e8,
+            })
+            .collect();
+        let mut without = problem.clone();
+        without.gravity_priors.clear();
+        let params = BundleParams {
+            max_iterations: 50,
+            ..BundleParams::default()
+        };
+        let tilt0 = max_tilt_error(&problem.cam_from_world, &truth.cam_from_world);
+        bundle_adjust(&mut problem, &params);
+        bundle_adjust(&mut without, &params);
+        let tilt_with = max_tilt_error(&problem.cam_from_world, &truth.cam_from_world);
+        let tilt_without = max_tilt_error(&without.cam_from_world, &truth.cam_from_world);
+        assert!(tilt0 > 1e-3, "{tilt0} rad");
+        assert!(tilt_with < 1e-5, "{tilt_with} rad");
+        assert!(
+            tilt_with < 0.1 * tilt_without,
+            "{tilt_with} vs {tilt_without}"
+        );
+        // A prior on a pose alone, no views: the tilt goes to the measured up, the heading stays.
+        let start = Isometry3::from_parts(
+            Translation3::new(0.1, 0.2, 0.3),
+            UnitQuaternion::from_euler_angles(0.05, -0.03, 0.4),
+        );
+        let up = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4) * Vector3::z();
+        let mut alone = BundleProblem::new(vec![start], vec![false], Vec::new());
+        alone.gravity_priors.push(GravityDirection {
+            pose: 0,
+            up_in_world: Vector3::z(),
+            up_in_cam: up,
+            information: 1.0,
+        });
+        bundle_adjust(&mut alone, &params);
+        let end = alone.cam_from_world[0];
+        assert!((end.rotation * Vector3::z() - up).norm() < 1e-6);
+        let heading = |q: &UnitQuaternion<f64>| {
+            let x = q.inverse() * Vector3::x();
+            x.y.atan2(x.x)
+        };
+        assert!(
+            (heading(&end.rotation) - heading(&start.rotation)).abs() < 0.03,
+            "{} vs {}",
+            heading(&end.rotation),
+            heading(&start.rotation)
+        );
+        assert_eq!(end.translation, start.translation);
     }
 
     #[test]
@@ -971,7 +1134,22 @@ mod tests {
                 prior,
             },
         ];
+        problem.gravity_priors = vec![
+            GravityDirection {
+                pose: 9,
+                up_in_world: Vector3::z(),
+                up_in_cam: Vector3::z(),
+                information: 1.0,
+            },
+            GravityDirection {
+                pose: 1,
+                up_in_world: Vector3::z(),
+                up_in_cam: Vector3::z(),
+                information: f64::NAN,
+            },
+        ];
         bundle_adjust(&mut problem, &BundleParams::default());
         assert!(problem.rotation_priors.is_empty());
+        assert!(problem.gravity_priors.is_empty());
     }
 }

@@ -38,6 +38,8 @@ pub struct PreparedFrame {
     pub t_ns: i64,
     /// The rectified reference image.
     pub reference: GrayImage,
+    /// The rectified partner images, in the order of [`FrontEnd::partners`].
+    pub partners: Vec<GrayImage>,
     pub disparity: DisparityMap,
     pub pyramid: Pyramid,
     /// Time spent: `rectify`, `disparity`, and the pyramid under `tracks`.
@@ -82,10 +84,16 @@ impl FrontEnd {
         let partners = pairs
             .iter()
             .map(|p| {
-                let index = cameras.iter().position(|&c| c == p.other).unwrap_or(0);
-                (index, along(p), (p.baseline_m / b0) as f32)
+                let index = cameras
+                    .iter()
+                    .position(|&c| c == p.other)
+                    .filter(|&i| i > 0)
+                    .ok_or_else(|| {
+                        OdometryError::Setup(format!("camera {} is not a partner", p.other))
+                    })?;
+                Ok((index, along(p), (p.baseline_m / b0) as f32))
             })
-            .collect();
+            .collect::<Result<Vec<_>, OdometryError>>()?;
         if along(&pairs[0]) != Along::X {
             return Err(OdometryError::Setup(
                 "the first pair must be horizontal".into(),
@@ -121,6 +129,12 @@ impl FrontEnd {
         self.body_from_rect
     }
 
+    /// Each partner's direction and baseline ratio (its disparity per unit of the map's), the
+    /// first partner's (horizontal, ratio 1) first.
+    pub fn partners(&self) -> Vec<(Along, f32)> {
+        self.partners.iter().map(|&(_, a, r)| (a, r)).collect()
+    }
+
     /// Rectify, match and build the pyramid of one synchronised frame (images in the order of
     /// the odometry's cameras).
     ///
@@ -149,9 +163,15 @@ impl FrontEnd {
         let pyramid = Pyramid::new(&rectified[0], self.klt_levels);
         let t3 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        let partners = self
+            .partners
+            .iter()
+            .map(|&(i, _, _)| std::mem::take(&mut rectified[i]))
+            .collect();
         Ok(PreparedFrame {
             t_ns,
             reference: rectified.swap_remove(0),
+            partners,
             disparity,
             pyramid,
             ms: StageMs {

@@ -16,6 +16,9 @@ fn gravity_in_world() -> Vector3<f64> {
     Vector3::new(0.0, 0.0, -crate::imu::GRAVITY_M_S2)
 }
 
+/// The velocities of [`StereoOdometry::vision_acceleration`] are measured over this long.
+const VELOCITY_SPAN_NS: i64 = 200_000_000;
+
 /// Weight of each new gravity measurement in the low-passed one.
 const GRAVITY_SMOOTHING: f64 = 0.1;
 
@@ -95,6 +98,38 @@ impl StereoOdometry {
                 cov_rad2: m * r.cov_rad2 * m.transpose(),
             }
         })
+    }
+
+    /// The accelerometer's up (unit) in the rectified reference camera at the frame time
+    /// `t_ns` ([`InertialAid::up_in_body`] over [`super::window::GRAVITY_SPAN_NS`]).
+    pub(super) fn up_in_rect(&self, t_ns: i64) -> Option<Vector3<f64>> {
+        let up_in_body = self
+            .inertial
+            .as_ref()?
+            .up_in_body(t_ns, super::window::GRAVITY_SPAN_NS)?;
+        Some(self.body_from_rect.rotation.inverse() * up_in_body)
+    }
+
+    /// The rig's mean acceleration in the world over the `span_ns` before `t_ns`, from the
+    /// frames' poses as they stand: the change of the velocity (each over the
+    /// [`VELOCITY_SPAN_NS`] before its end) over the span, of the body's origin (the lever arm
+    /// to the IMU neglected). `None` where the frames do not cover it.
+    pub(super) fn vision_acceleration(&self, t_ns: i64, span_ns: i64) -> Option<Vector3<f64>> {
+        // The last frame at or before `t`.
+        let at = |t: i64| {
+            let i = self
+                .body_poses
+                .partition_point(|p| p.t_ns <= t)
+                .checked_sub(1)?;
+            let p = &self.body_poses[i];
+            Some((p.t_ns as f64 * 1e-9, p.world_from_frame.translation.vector))
+        };
+        let velocity = |t: i64| {
+            let ((t1, p1), (t0, p0)) = (at(t)?, at(t - VELOCITY_SPAN_NS)?);
+            (t1 > t0).then(|| (0.5 * (t0 + t1), (p1 - p0) / (t1 - t0)))
+        };
+        let ((t1, v1), (t0, v0)) = (velocity(t_ns)?, velocity(t_ns - span_ns)?);
+        (t1 > t0).then(|| (v1 - v0) / (t1 - t0))
     }
 
     /// The world velocity at the last of the recent tracked frames. With an accelerometer, of

@@ -2,14 +2,21 @@
 //! expected in the next frame (the KLT guesses, moved by the predicted motion), when it must be
 //! replaced, and taking a new one.
 
+use image::GrayImage;
 use nalgebra::{Isometry3, Vector2, Vector3};
 use rayon::prelude::*;
 
 use super::front_end::disparity_at;
 use super::stereo::StereoOdometry;
 use crate::stereo::DisparityMap;
+use crate::stereo::compute_disparity_multi;
+use crate::stereo::disparity::Partner;
 use crate::track::features::{FeatureParams, good_features};
 use crate::track::klt::{PointTemplates, Pyramid, Track, templates, track_with};
+
+/// A pair's own disparity further than this from the multi-baseline one (in the first pair's
+/// px) is a mismatch of that pair, not a measurement.
+const MAX_PARTNER_GAP_PX: f64 = 1.0;
 
 /// Features tried with each set of KLT guesses before the frame's tracking.
 const PROBE_FEATURES: usize = 48;
@@ -26,6 +33,12 @@ pub(super) struct Keyframe {
     pub(super) points: Vec<(u64, Vector2<f64>)>,
     /// Each feature's point in the keyframe's rectified camera, where its disparity is valid.
     pub(super) points_in_rect: Vec<Option<Vector3<f64>>>,
+    /// Each feature's disparity against each partner of a trinocular rig (in the order of
+    /// [`super::front_end::FrontEnd::partners`]), from that pair alone and given in the first
+    /// pair's units (the pair's own pixels over its baseline ratio), offset not applied: for
+    /// the local window ([`super::window::WindowParams::per_partner`]; empty without it, for a
+    /// stereo rig, or where the multi-baseline disparity is not valid).
+    pub(super) partner_disparities: Vec<Vec<Option<f64>>>,
     pub(super) last_seen: Vec<Vector2<f64>>,
     /// The disparity offset its frames are measured with (px).
     pub(super) offset_px: f64,
@@ -144,6 +157,7 @@ impl StereoOdometry {
         t_ns: i64,
         pyramid: Pyramid,
         disparity: &DisparityMap,
+        (reference, partners): (&GrayImage, &[GrayImage]),
         carried: &[(u64, Vector2<f64>)],
     ) -> bool {
         let avoid: Vec<Vector2<f64>> = carried.iter().map(|c| c.1).collect();
@@ -182,6 +196,7 @@ impl StereoOdometry {
                 self.geometry.point(p.x, p.y, f64::from(d) + offset_px)
             })
             .collect();
+        let partner_disparities = self.partner_disparities(reference, partners, disparity, &points);
         let last_seen = points.iter().map(|p| p.1).collect();
         if let Some(aid) = self.inertial.as_mut() {
             let elapsed = self
@@ -203,10 +218,63 @@ impl StereoOdometry {
             world_from_rect: self.world_from_rect,
             points,
             points_in_rect,
+            partner_disparities,
             last_seen,
             offset_px,
         });
         self.keyframes += 1;
         true
+    }
+
+    /// Each point's disparity against each partner of a trinocular rig (see
+    /// [`Keyframe::partner_disparities`]): each pair's own dense disparity (the same matcher on
+    /// that pair alone, over the pair's share of the range), kept where it is within
+    /// [`MAX_PARTNER_GAP_PX`] of the multi-baseline one. A stereo rig's one partner is the
+    /// multi-baseline disparity itself: nothing to add.
+    fn partner_disparities(
+        &self,
+        reference: &GrayImage,
+        partners: &[GrayImage],
+        disparity: &DisparityMap,
+        points: &[(u64, Vector2<f64>)],
+    ) -> Vec<Vec<Option<f64>>> {
+        let wp = &self.params.window;
+        let layout = self.front.partners();
+        if wp.keyframes < 2 || !wp.per_partner || layout.len() < 2 || layout.len() != partners.len()
+        {
+            return vec![Vec::new(); points.len()];
+        }
+        let maps: Vec<Option<DisparityMap>> = layout
+            .par_iter()
+            .zip(partners)
+            .map(|(&(along, ratio), image)| {
+                let mut params = self.front.disparity.clone();
+                let r = f64::from(ratio);
+                params.num_disparities =
+                    ((f64::from(params.num_disparities) * r).ceil() as u32).max(1);
+                params.min_disparity = (f64::from(params.min_disparity) * r).floor() as i32;
+                let pair = [Partner {
+                    image,
+                    along,
+                    ratio: 1.0,
+                }];
+                compute_disparity_multi(reference, &pair, &params).ok()
+            })
+            .collect();
+        points
+            .iter()
+            .map(|(_, p)| {
+                let Some(d) = disparity_at(disparity, p) else {
+                    return Vec::new();
+                };
+                maps.iter()
+                    .zip(&layout)
+                    .map(|(map, &(_, ratio))| {
+                        let dj = f64::from(disparity_at(map.as_ref()?, p)?) / f64::from(ratio);
+                        ((dj - f64::from(d)).abs() <= MAX_PARTNER_GAP_PX).then_some(dj)
+                    })
+                    .collect()
+            })
+            .collect()
     }
 }

@@ -216,6 +216,7 @@ impl StereoOdometry {
         let PreparedFrame {
             t_ns,
             reference,
+            partners,
             disparity,
             pyramid,
             ms,
@@ -268,7 +269,9 @@ impl StereoOdometry {
         }
         let t4 = Instant::now();
         let mut bundle_ms = 0.0;
-        if new_keyframe && self.take_keyframe(t_ns, pyramid, &disparity, &carried) {
+        if new_keyframe
+            && self.take_keyframe(t_ns, pyramid, &disparity, (&reference, &partners), &carried)
+        {
             status.keyframe = true;
             let t = Instant::now();
             if let Some(report) = self.adjust_window(self.body_poses.len()) {
