@@ -34,7 +34,7 @@ pub enum Snap {
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]
 pub struct Args {
-    /// The point cloud: binary little-endian PLY (`cloud.ply` of `reefmap process`).
+    /// The point cloud: a PLY, ASCII or binary (`cloud.ply` of `reefmap process`).
     pub cloud: PathBuf,
     /// First pick, `X,Y,Z` in metres (world frame).
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_pick, allow_hyphen_values = true)]

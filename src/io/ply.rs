@@ -1,5 +1,6 @@
-//! Binary little-endian PLY writers and readers for triangle meshes and point clouds, with
-//! optional normals and colours (MeshLab, CloudCompare and Open3D read them).
+//! PLY writers (binary little-endian) and readers (ASCII and binary of either byte order, as
+//! MeshLab, CloudCompare, Open3D and plyfile write them) for triangle meshes and point clouds,
+//! with optional normals and colours.
 
 use std::io::{self, Write};
 use std::path::Path;
@@ -126,7 +127,7 @@ fn write_ply(
     })
 }
 
-/// A triangle mesh read back from a binary PLY written by [`write_mesh_ply`].
+/// A triangle mesh read from a PLY.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlyMesh {
     pub vertices: Vec<Vector3<f32>>,
@@ -134,7 +135,7 @@ pub struct PlyMesh {
     pub triangles: Vec<[u32; 3]>,
 }
 
-/// A point cloud (or a mesh's vertices) read back from a binary PLY.
+/// A point cloud (or a mesh's vertices) read from a PLY.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlyCloud {
     /// Positions.
@@ -149,199 +150,384 @@ fn bad(message: &str) -> io::Error {
     io::Error::new(io::ErrorKind::InvalidData, message.to_string())
 }
 
-/// The parts of a binary little-endian PLY this module reads: the vertex element's scalar
-/// properties (name, byte offset, type) and stride, the face element's list layout.
-struct Layout {
-    header_len: usize,
-    vertices: usize,
-    stride: usize,
-    props: Vec<(String, usize, String)>,
-    faces: usize,
+/// A property's scalar type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Scalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
 }
 
-fn scalar_size(kind: &str) -> Option<usize> {
-    match kind {
-        "char" | "uchar" | "int8" | "uint8" => Some(1),
-        "short" | "ushort" | "int16" | "uint16" => Some(2),
-        "int" | "uint" | "float" | "int32" | "uint32" | "float32" => Some(4),
-        "double" | "float64" => Some(8),
-        _ => None,
+impl Scalar {
+    fn parse(kind: &str) -> io::Result<Self> {
+        Ok(match kind {
+            "char" | "int8" => Self::I8,
+            "uchar" | "uint8" => Self::U8,
+            "short" | "int16" => Self::I16,
+            "ushort" | "uint16" => Self::U16,
+            "int" | "int32" => Self::I32,
+            "uint" | "uint32" => Self::U32,
+            "float" | "float32" => Self::F32,
+            "double" | "float64" => Self::F64,
+            _ => return Err(bad(&format!("unknown property type {kind}"))),
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Self::I8 | Self::U8 => 1,
+            Self::I16 | Self::U16 => 2,
+            Self::I32 | Self::U32 | Self::F32 => 4,
+            Self::F64 => 8,
+        }
+    }
+
+    fn is_float(self) -> bool {
+        matches!(self, Self::F32 | Self::F64)
     }
 }
 
-fn layout(bytes: &[u8]) -> io::Result<Layout> {
-    let end = b"end_header\n";
-    let header_len = bytes
-        .windows(end.len())
-        .position(|w| w == end)
-        .ok_or_else(|| bad("no end_header"))?
-        + end.len();
-    let header =
-        std::str::from_utf8(&bytes[..header_len]).map_err(|_| bad("header is not text"))?;
-    if !header.starts_with("ply") {
+#[derive(Debug, Clone, PartialEq)]
+enum Property {
+    Scalar(Scalar, String),
+    /// A list: the count's type, the items' type, the name.
+    List(Scalar, Scalar, String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct Element {
+    name: String,
+    count: usize,
+    properties: Vec<Property>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Format {
+    Ascii,
+    LittleEndian,
+    BigEndian,
+}
+
+/// The header: the body's format and its elements in file order, and where the body starts.
+struct Header {
+    format: Format,
+    elements: Vec<Element>,
+    body: usize,
+}
+
+fn header(bytes: &[u8]) -> io::Result<Header> {
+    if !bytes.starts_with(b"ply") {
         return Err(bad("not a PLY file"));
     }
-    if !header.contains("format binary_little_endian 1.0") {
-        return Err(bad("not binary little-endian"));
+    let end = b"end_header";
+    let at = bytes
+        .windows(end.len())
+        .position(|w| w == end)
+        .ok_or_else(|| bad("no end_header"))?;
+    // The line ends with LF or CR LF.
+    let mut body = at + end.len();
+    if bytes.get(body) == Some(&b'\r') {
+        body += 1;
     }
-    let mut element = String::new();
-    let mut out = Layout {
-        header_len,
-        vertices: 0,
-        stride: 0,
-        props: Vec::new(),
-        faces: 0,
-    };
-    for line in header.lines() {
+    if bytes.get(body) != Some(&b'\n') {
+        return Err(bad("end_header is not followed by a line break"));
+    }
+    body += 1;
+    let text = std::str::from_utf8(&bytes[..at]).map_err(|_| bad("header is not text"))?;
+    let mut format = None;
+    let mut elements: Vec<Element> = Vec::new();
+    for line in text.lines().skip(1) {
         let words: Vec<&str> = line.split_whitespace().collect();
         match words.as_slice() {
-            ["element", name, count] => {
-                let count: usize = count.parse().map_err(|_| bad("bad element count"))?;
-                element = (*name).to_string();
-                match *name {
-                    "vertex" => out.vertices = count,
-                    "face" => out.faces = count,
-                    _ if count > 0 => return Err(bad("unsupported element")),
-                    _ => {}
+            [] | ["comment", ..] | ["obj_info", ..] => {}
+            ["format", kind, version] => {
+                if !version.starts_with('1') {
+                    return Err(bad(&format!("unsupported PLY version {version}")));
+                }
+                format = Some(match *kind {
+                    "ascii" => Format::Ascii,
+                    "binary_little_endian" => Format::LittleEndian,
+                    "binary_big_endian" => Format::BigEndian,
+                    _ => return Err(bad(&format!("unknown format {kind}"))),
+                });
+            }
+            ["element", name, count] => elements.push(Element {
+                name: (*name).to_string(),
+                count: count.parse().map_err(|_| bad("bad element count"))?,
+                properties: Vec::new(),
+            }),
+            ["property", "list", count, item, name] => elements
+                .last_mut()
+                .ok_or_else(|| bad("a property before any element"))?
+                .properties
+                .push(Property::List(
+                    Scalar::parse(count)?,
+                    Scalar::parse(item)?,
+                    (*name).to_string(),
+                )),
+            ["property", kind, name] => elements
+                .last_mut()
+                .ok_or_else(|| bad("a property before any element"))?
+                .properties
+                .push(Property::Scalar(Scalar::parse(kind)?, (*name).to_string())),
+            _ => return Err(bad(&format!("bad header line: {line}"))),
+        }
+    }
+    Ok(Header {
+        format: format.ok_or_else(|| bad("no format line"))?,
+        elements,
+        body,
+    })
+}
+
+/// Values of the body, one after the other, in any of the three formats.
+struct Body<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+    format: Format,
+}
+
+impl Body<'_> {
+    fn value(&mut self, kind: Scalar) -> io::Result<f64> {
+        if self.format == Format::Ascii {
+            return self.token(kind);
+        }
+        let n = kind.size();
+        let raw = self
+            .bytes
+            .get(self.pos..self.pos + n)
+            .ok_or_else(|| bad("truncated"))?;
+        self.pos += n;
+        let mut b = [0u8; 8];
+        b[..n].copy_from_slice(raw);
+        if self.format == Format::BigEndian {
+            b[..n].reverse();
+        }
+        Ok(match kind {
+            Scalar::I8 => f64::from(b[0] as i8),
+            Scalar::U8 => f64::from(b[0]),
+            Scalar::I16 => f64::from(i16::from_le_bytes([b[0], b[1]])),
+            Scalar::U16 => f64::from(u16::from_le_bytes([b[0], b[1]])),
+            Scalar::I32 => f64::from(i32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            Scalar::U32 => f64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            Scalar::F32 => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            Scalar::F64 => f64::from_le_bytes(b),
+        })
+    }
+
+    /// The next whitespace-separated number of an ASCII body.
+    fn token(&mut self, kind: Scalar) -> io::Result<f64> {
+        let rest = &self.bytes[self.pos.min(self.bytes.len())..];
+        let start = rest
+            .iter()
+            .position(|c| !c.is_ascii_whitespace())
+            .ok_or_else(|| bad("truncated"))?;
+        let len = rest[start..]
+            .iter()
+            .position(u8::is_ascii_whitespace)
+            .unwrap_or(rest.len() - start);
+        self.pos += start + len;
+        let word =
+            std::str::from_utf8(&rest[start..start + len]).map_err(|_| bad("not a number"))?;
+        let v = if kind.is_float() {
+            word.parse::<f64>().ok()
+        } else {
+            word.parse::<i64>().ok().map(|i| i as f64)
+        };
+        v.ok_or_else(|| bad(&format!("not a number: {word}")))
+    }
+
+    /// A list's items (its count first).
+    fn list(&mut self, count: Scalar, item: Scalar, out: &mut Vec<f64>) -> io::Result<()> {
+        let n = self.value(count)?;
+        if !(n >= 0.0 && n.fract() == 0.0) {
+            return Err(bad("bad list length"));
+        }
+        out.clear();
+        for _ in 0..n as usize {
+            out.push(self.value(item)?);
+        }
+        Ok(())
+    }
+}
+
+/// What this module keeps of a PLY: the vertices' positions, normals and colours, and the
+/// faces (polygons split into triangles).
+struct Parsed {
+    cloud: PlyCloud,
+    triangles: Vec<[u32; 3]>,
+}
+
+/// The index of the scalar property named `name` in `element`.
+fn index_of(element: &Element, name: &str) -> Option<usize> {
+    element
+        .properties
+        .iter()
+        .position(|p| matches!(p, Property::Scalar(_, n) if n == name))
+}
+
+/// Three scalar properties: all present or none.
+fn triple(element: &Element, names: [&str; 3]) -> io::Result<Option<[usize; 3]>> {
+    match names.map(|n| index_of(element, n)) {
+        [Some(a), Some(b), Some(c)] => Ok(Some([a, b, c])),
+        [None, None, None] => Ok(None),
+        _ => Err(bad(&format!(
+            "incomplete {} {} {}",
+            names[0], names[1], names[2]
+        ))),
+    }
+}
+
+/// A colour channel: integer types as they are (clamped to 0-255), floats scaled from 0-1.
+fn channel(element: &Element, index: usize, v: f64) -> u8 {
+    let float = matches!(&element.properties[index], Property::Scalar(k, _) if k.is_float());
+    let v = if float { v * 255.0 } else { v };
+    v.round().clamp(0.0, 255.0) as u8
+}
+
+fn parse(bytes: &[u8]) -> io::Result<Parsed> {
+    let h = header(bytes)?;
+    let mut body = Body {
+        bytes,
+        pos: h.body,
+        format: h.format,
+    };
+    let mut out = Parsed {
+        cloud: PlyCloud {
+            points: Vec::new(),
+            normals: None,
+            colors: None,
+        },
+        triangles: Vec::new(),
+    };
+    let mut seen_vertices = false;
+    let mut row: Vec<f64> = Vec::new();
+    let (mut list, mut other): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+    for element in &h.elements {
+        // Capacity from the file is capped: a corrupt count must not allocate gigabytes.
+        let cap = element.count.min(bytes.len());
+        match element.name.as_str() {
+            "vertex" => {
+                if seen_vertices {
+                    return Err(bad("two vertex elements"));
+                }
+                seen_vertices = true;
+                let xyz = triple(element, ["x", "y", "z"])?.ok_or_else(|| bad("no x y z"))?;
+                let nxyz = triple(element, ["nx", "ny", "nz"])?;
+                let rgb = triple(element, ["red", "green", "blue"])?;
+                let c = &mut out.cloud;
+                c.points.reserve(cap);
+                c.normals = nxyz.map(|_| Vec::with_capacity(cap));
+                c.colors = rgb.map(|_| Vec::with_capacity(cap));
+                for _ in 0..element.count {
+                    row.clear();
+                    for p in &element.properties {
+                        match p {
+                            Property::Scalar(k, _) => row.push(body.value(*k)?),
+                            Property::List(n, k, _) => {
+                                body.list(*n, *k, &mut list)?;
+                                row.push(0.0);
+                            }
+                        }
+                    }
+                    let v = |i: [usize; 3]| {
+                        Vector3::new(row[i[0]] as f32, row[i[1]] as f32, row[i[2]] as f32)
+                    };
+                    c.points.push(v(xyz));
+                    if let (Some(n), Some(i)) = (c.normals.as_mut(), nxyz) {
+                        n.push(v(i));
+                    }
+                    if let (Some(colors), Some(i)) = (c.colors.as_mut(), rgb) {
+                        colors.push(i.map(|i| channel(element, i, row[i])));
+                    }
                 }
             }
-            ["property", "list", count, index, _]
-                if element == "face"
-                    && (scalar_size(count) != Some(1) || scalar_size(index) != Some(4)) =>
-            {
-                return Err(bad("face lists must be uchar counts of int indices"));
+            "face" => {
+                let Some(at) = element.properties.iter().position(|p| {
+                    matches!(p, Property::List(_, _, n) if n == "vertex_indices" || n == "vertex_index")
+                }) else {
+                    return Err(bad("faces without vertex_indices"));
+                };
+                out.triangles.reserve(cap);
+                let nv = out.cloud.points.len() as f64;
+                for _ in 0..element.count {
+                    for (i, p) in element.properties.iter().enumerate() {
+                        match p {
+                            Property::Scalar(k, _) => {
+                                body.value(*k)?;
+                            }
+                            Property::List(n, k, _) if i == at => {
+                                body.list(*n, *k, &mut list)?;
+                                if list.len() < 3 {
+                                    return Err(bad("a face with fewer than 3 vertices"));
+                                }
+                                if list.iter().any(|&v| !(v >= 0.0 && v < nv)) {
+                                    return Err(bad("vertex index out of range"));
+                                }
+                                // A polygon is split as a fan from its first vertex.
+                                for k in 1..list.len() - 1 {
+                                    out.triangles.push([
+                                        list[0] as u32,
+                                        list[k] as u32,
+                                        list[k + 1] as u32,
+                                    ]);
+                                }
+                            }
+                            Property::List(n, k, _) => body.list(*n, *k, &mut other)?,
+                        }
+                    }
+                }
             }
-            ["property", kind, name] if element == "vertex" => {
-                let size = scalar_size(kind).ok_or_else(|| bad("unknown property type"))?;
-                out.props
-                    .push(((*name).to_string(), out.stride, (*kind).to_string()));
-                out.stride += size;
+            _ => {
+                // Other elements (edges, materials, ...) are read past.
+                for _ in 0..element.count {
+                    for p in &element.properties {
+                        match p {
+                            Property::Scalar(k, _) => {
+                                body.value(*k)?;
+                            }
+                            Property::List(n, k, _) => body.list(*n, *k, &mut list)?,
+                        }
+                    }
+                }
             }
-            ["property", ..] if element == "vertex" => {
-                return Err(bad("list properties on vertices are not supported"));
-            }
-            _ => {}
         }
+    }
+    if !seen_vertices {
+        return Err(bad("no vertex element"));
     }
     Ok(out)
 }
 
-impl Layout {
-    fn offset(&self, name: &str, kinds: &[&str]) -> io::Result<Option<usize>> {
-        match self.props.iter().find(|(n, _, _)| n == name) {
-            None => Ok(None),
-            Some((_, off, kind)) if kinds.contains(&kind.as_str()) => Ok(Some(*off)),
-            Some(_) => Err(bad(
-                "unsupported property type for x y z, normals or colours",
-            )),
-        }
-    }
-
-    /// Offsets of three properties: all present or none.
-    fn triple(&self, names: [&str; 3], kinds: &[&str]) -> io::Result<Option<[usize; 3]>> {
-        let o = [
-            self.offset(names[0], kinds)?,
-            self.offset(names[1], kinds)?,
-            self.offset(names[2], kinds)?,
-        ];
-        match o {
-            [Some(a), Some(b), Some(c)] => Ok(Some([a, b, c])),
-            [None, None, None] => Ok(None),
-            _ => Err(bad("incomplete property triple")),
-        }
-    }
-}
-
-fn f32_at(bytes: &[u8], p: usize) -> f32 {
-    f32::from_le_bytes([bytes[p], bytes[p + 1], bytes[p + 2], bytes[p + 3]])
-}
-
-/// The vertex element of a binary PLY and the position after it.
-fn read_vertices(bytes: &[u8], l: &Layout) -> io::Result<(PlyCloud, usize)> {
-    const FLOAT: &[&str] = &["float", "float32"];
-    const UCHAR: &[&str] = &["uchar", "uint8"];
-    let xyz = l
-        .triple(["x", "y", "z"], FLOAT)?
-        .ok_or_else(|| bad("no float x y z"))?;
-    let nxyz = l.triple(["nx", "ny", "nz"], FLOAT)?;
-    let rgb = l.triple(["red", "green", "blue"], UCHAR)?;
-    let size = l
-        .vertices
-        .checked_mul(l.stride)
-        .ok_or_else(|| bad("vertex count too large"))?;
-    if l.header_len + size > bytes.len() {
-        return Err(bad("truncated"));
-    }
-    let mut cloud = PlyCloud {
-        points: Vec::with_capacity(l.vertices),
-        normals: nxyz.map(|_| Vec::with_capacity(l.vertices)),
-        colors: rgb.map(|_| Vec::with_capacity(l.vertices)),
-    };
-    let mut pos = l.header_len;
-    for _ in 0..l.vertices {
-        let v = |o: [usize; 3]| {
-            Vector3::new(
-                f32_at(bytes, pos + o[0]),
-                f32_at(bytes, pos + o[1]),
-                f32_at(bytes, pos + o[2]),
-            )
-        };
-        cloud.points.push(v(xyz));
-        if let (Some(n), Some(o)) = (cloud.normals.as_mut(), nxyz) {
-            n.push(v(o));
-        }
-        if let (Some(c), Some(o)) = (cloud.colors.as_mut(), rgb) {
-            c.push([bytes[pos + o[0]], bytes[pos + o[1]], bytes[pos + o[2]]]);
-        }
-        pos += l.stride;
-    }
-    Ok((cloud, pos))
-}
-
-/// Read the vertices of a binary little-endian PLY (a point cloud, or a mesh's vertices):
-/// float x y z, optional float nx ny nz, optional uchar red green blue; other scalar
-/// properties are skipped.
+/// Read the vertices of a PLY (a point cloud, or a mesh's vertices): ASCII or binary of either
+/// byte order, `x y z` of any scalar type in any property order, and where the file has them
+/// `nx ny nz` and `red green blue` (integer channels as they are, float ones scaled from 0-1);
+/// other properties and elements are read past.
 ///
 /// # Errors
-/// `InvalidData` for another layout or a truncated file.
+/// `InvalidData` for a file that is not a PLY, lacks `x y z`, or is truncated.
 pub fn read_cloud_ply(path: &Path) -> io::Result<PlyCloud> {
-    let bytes = std::fs::read(path)?;
-    let l = layout(&bytes)?;
-    Ok(read_vertices(&bytes, &l)?.0)
+    Ok(parse(&std::fs::read(path)?)?.cloud)
 }
 
-/// Read a binary little-endian PLY mesh with float x y z, optional uchar colours and int
-/// triangle lists (the layout [`write_mesh_ply`] writes; normals and other scalar vertex
-/// properties are skipped).
+/// Read a PLY mesh: the vertices as [`read_cloud_ply`] reads them (normals dropped) and the
+/// faces' `vertex_indices` (or `vertex_index`) lists of any integer types, polygons split into
+/// triangles as a fan from their first vertex.
 ///
 /// # Errors
-/// `InvalidData` for any other layout or a truncated file.
+/// As [`read_cloud_ply`]; `InvalidData` also for faces without an index list, with fewer than
+/// three vertices, or with an index out of range.
 pub fn read_mesh_ply(path: &Path) -> io::Result<PlyMesh> {
-    let bytes = std::fs::read(path)?;
-    let l = layout(&bytes)?;
-    let (cloud, mut pos) = read_vertices(&bytes, &l)?;
-    let nv = cloud.points.len();
-    let mut triangles = Vec::with_capacity(l.faces);
-    for _ in 0..l.faces {
-        if pos + 13 > bytes.len() {
-            return Err(bad("truncated"));
-        }
-        if bytes[pos] != 3 {
-            return Err(bad("only triangles are supported"));
-        }
-        let i32_at =
-            |p: usize| i32::from_le_bytes([bytes[p], bytes[p + 1], bytes[p + 2], bytes[p + 3]]);
-        let t = [i32_at(pos + 1), i32_at(pos + 5), i32_at(pos + 9)];
-        if t.iter().any(|&i| i < 0 || i as usize >= nv) {
-            return Err(bad("vertex index out of range"));
-        }
-        triangles.push([t[0] as u32, t[1] as u32, t[2] as u32]);
-        pos += 13;
-    }
+    let parsed = parse(&std::fs::read(path)?)?;
     Ok(PlyMesh {
-        vertices: cloud.points,
-        colors: cloud.colors,
-        triangles,
+        vertices: parsed.cloud.points,
+        colors: parsed.cloud.colors,
+        triangles: parsed.triangles,
     })
 }
 
@@ -396,7 +582,80 @@ mod tests {
         assert_eq!(m.vertices, v3);
         assert_eq!(m.triangles, vec![[0, 1, 2]]);
         assert_eq!(read_cloud_ply(&mesh).unwrap().normals.unwrap(), n3);
+        // No vertex element.
         std::fs::write(&mesh, b"ply\nformat ascii 1.0\nend_header\n").unwrap();
         assert!(read_cloud_ply(&mesh).is_err());
+    }
+
+    fn read_text(text: &str) -> io::Result<PlyMesh> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.ply");
+        std::fs::write(&path, text).unwrap();
+        read_mesh_ply(&path)
+    }
+
+    const HEAD: &str = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n\
+                        property float y\nproperty float z\n";
+
+    #[test]
+    fn ascii_float_colours_scale_and_bad_files_give_errors() {
+        let m = read_text(
+            "ply\nformat ascii 1.0\nelement vertex 2\nproperty double z\nproperty float red\n\
+             property float green\nproperty float blue\nproperty double y\nproperty double x\n\
+             end_header\n3 1 0.5 0 2 1\n6 0 0 1 5 4\n",
+        )
+        .unwrap();
+        assert_eq!(
+            m.vertices,
+            vec![Vector3::new(1.0, 2.0, 3.0), Vector3::new(4.0, 5.0, 6.0)]
+        );
+        assert_eq!(m.colors.unwrap(), vec![[255, 128, 0], [0, 0, 255]]);
+        assert!(m.triangles.is_empty());
+        let faces = |f: &str| {
+            read_text(&format!(
+                "{HEAD}element face 1\nproperty list uchar int vertex_indices\nend_header\n\
+                 0 0 0\n1 0 0\n0 1 0\n{f}\n"
+            ))
+        };
+        assert_eq!(faces("3 2 1 0").unwrap().triangles, vec![[2, 1, 0]]);
+        for (face, why) in [
+            ("3 0 1 3", "vertex index out of range"),
+            ("2 0 1", "a face with fewer than 3 vertices"),
+            ("3 0 1", "truncated"),
+            ("3 0 1 x", "not a number: x"),
+        ] {
+            let e = faces(face).unwrap_err();
+            assert_eq!(e.to_string(), why, "{face}");
+        }
+        for (text, why) in [
+            ("plx\n", "not a PLY file"),
+            ("ply\nformat ascii 1.0\nelement vertex 1\n", "no end_header"),
+            ("ply\nelement vertex 0\nend_header\n", "no format line"),
+            (
+                "ply\nformat ascii 1.0\nelement vertex 1\nproperty half x\nend_header\n",
+                "unknown property type half",
+            ),
+            (
+                "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
+                "incomplete x y z",
+            ),
+            (
+                "ply\nformat ascii 1.0\nelement vertex 1\nproperty float quality\nend_header\n1\n",
+                "no x y z",
+            ),
+            (
+                "ply\nformat binary_middle_endian 1.0\nend_header\n",
+                "unknown format binary_middle_endian",
+            ),
+        ] {
+            assert_eq!(read_text(text).unwrap_err().to_string(), why, "{text}");
+        }
+        // A binary body cut short.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cut.ply");
+        write_mesh_ply(&path, &[Vector3::zeros(); 3], None, &[[0, 1, 2]]).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 2]).unwrap();
+        assert_eq!(read_mesh_ply(&path).unwrap_err().to_string(), "truncated");
     }
 }
