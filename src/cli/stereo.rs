@@ -139,8 +139,8 @@ impl Args {
         // Rectify with the calibration, or take the images as they are.
         let (auto_max_disp, reference, partner_images, layout) = match &self.calib {
             Some(calib_path) => {
-                let calib = Calibration::from_yaml_file(calib_path)
-                    .map_err(|e| bad_input(calib_path, e))?;
+                let calib =
+                    Calibration::from_file(calib_path).map_err(|e| bad_input(calib_path, e))?;
                 if calib.cameras.len() < images.len() {
                     return Err(bad_input(
                         calib_path,

@@ -343,7 +343,7 @@ pub fn read_truth(
     let camera = match find_in(&bases, TRUTH_CALIBRATION) {
         Some(path) => {
             let calib =
-                Calibration::from_yaml_file(&path).map_err(|source| StudyError::Calibration {
+                Calibration::from_file(&path).map_err(|source| StudyError::Calibration {
                     path: path.clone(),
                     source,
                 })?;

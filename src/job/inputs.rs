@@ -41,7 +41,7 @@ pub fn read(config: &JobConfig) -> anyhow::Result<Inputs> {
     let recording = read_euroc(&config.input, &ReadOptions::default())
         .map_err(|e| bad_input(&e.path, &e.kind))?;
     let calib = match &config.calib {
-        Some(path) => Calibration::from_yaml_file(path).map_err(|e| bad_input(path, e))?,
+        Some(path) => Calibration::from_file(path).map_err(|e| bad_input(path, e))?,
         None => recording.calibration.clone().ok_or_else(|| {
             bad_input(
                 &config.input,

@@ -218,6 +218,34 @@ impl Calibration {
         Ok(())
     }
 
+    /// Read a calibration in any format reefmap imports: a Kalibr camchain (detected by its
+    /// `cam0` entry; with Kalibr's `imu.yaml` where it sits beside a `camchain-imucam.yaml`,
+    /// see [`super::kalibr`]) or reefmap's own file.
+    ///
+    /// # Errors
+    /// As [`Self::from_yaml_file`], or the camchain's problem.
+    pub fn from_file(path: &Path) -> Result<Self, CalibError> {
+        let text = std::fs::read_to_string(path)?;
+        if !super::kalibr::is_camchain(&text) {
+            return Self::from_yaml_str(&text);
+        }
+        let name = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or_default();
+        let imu_path = name
+            .contains("camchain-imucam")
+            .then(|| path.with_file_name(name.replace("camchain-imucam", "imu")));
+        let imu_text = match imu_path.filter(|p| p.is_file()) {
+            Some(p) => Some(std::fs::read_to_string(p)?),
+            None => None,
+        };
+        let calib = super::kalibr::parse_camchain(&text, imu_text.as_deref())
+            .map_err(|e| CalibError::Invalid(format!("Kalibr camchain: {e}")))?;
+        calib.validate()?;
+        Ok(calib)
+    }
+
     /// Read a reefmap calibration file.
     ///
     /// # Errors

@@ -144,7 +144,10 @@ pub fn parse_sensor_yaml(text: &str, name: &str) -> Result<SensorYaml, EurocYaml
             });
         }
     };
-    let keys = Keys { map: &map };
+    let keys = Keys {
+        map: &map,
+        label: None,
+    };
     let sensor_type = match map.get("sensor_type") {
         None | Some(Value::Null) => None,
         Some(Value::String(s)) => Some(s.trim().to_string()),
@@ -165,7 +168,7 @@ pub fn parse_sensor_yaml(text: &str, name: &str) -> Result<SensorYaml, EurocYaml
 }
 
 /// Strip OpenCV's `%YAML:1.0` directive (keeping line numbers) and parse to a generic value.
-fn parse_yaml_value(text: &str) -> Result<Value, EurocYamlError> {
+pub(super) fn parse_yaml_value(text: &str) -> Result<Value, EurocYamlError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let cleaned: String = text
         .lines()
@@ -189,7 +192,7 @@ fn first_line(message: &str) -> String {
     line.strip_prefix("error: ").unwrap_or(line).to_string()
 }
 
-fn describe(v: &Value) -> String {
+pub(super) fn describe(v: &Value) -> String {
     match v {
         Value::Null => "nothing (null)".to_string(),
         Value::Bool(b) => format!("the boolean {b}"),
@@ -200,13 +203,18 @@ fn describe(v: &Value) -> String {
     }
 }
 
-/// Typed access to the required keys of one sensor file.
-struct Keys<'a> {
-    map: &'a serde_json::Map<String, Value>,
+/// Typed access to the required keys of one sensor file (or of one camera of a Kalibr
+/// camchain: `label` names it in errors).
+pub(super) struct Keys<'a> {
+    pub(super) map: &'a serde_json::Map<String, Value>,
+    pub(super) label: Option<&'a str>,
 }
 
 impl Keys<'_> {
     fn sensor_type(&self) -> String {
+        if let Some(label) = self.label {
+            return label.to_string();
+        }
         self.map
             .get("sensor_type")
             .and_then(Value::as_str)
@@ -214,7 +222,7 @@ impl Keys<'_> {
             .to_string()
     }
 
-    fn required(&self, key: &'static str) -> Result<&Value, EurocYamlError> {
+    pub(super) fn required(&self, key: &'static str) -> Result<&Value, EurocYamlError> {
         match self.map.get(key) {
             Some(Value::Null) | None => Err(EurocYamlError::MissingKey {
                 key,
@@ -224,7 +232,7 @@ impl Keys<'_> {
         }
     }
 
-    fn number(&self, key: &'static str) -> Result<f64, EurocYamlError> {
+    pub(super) fn number(&self, key: &'static str) -> Result<f64, EurocYamlError> {
         let v = self.required(key)?;
         number_of(v).ok_or_else(|| EurocYamlError::WrongType {
             key,
@@ -233,14 +241,14 @@ impl Keys<'_> {
         })
     }
 
-    fn optional_number(&self, key: &'static str) -> Result<Option<f64>, EurocYamlError> {
+    pub(super) fn optional_number(&self, key: &'static str) -> Result<Option<f64>, EurocYamlError> {
         match self.map.get(key) {
             None | Some(Value::Null) => Ok(None),
             Some(_) => self.number(key).map(Some),
         }
     }
 
-    fn string(&self, key: &'static str) -> Result<String, EurocYamlError> {
+    pub(super) fn string(&self, key: &'static str) -> Result<String, EurocYamlError> {
         let v = self.required(key)?;
         v.as_str()
             .map(|s| s.trim().to_string())
@@ -251,7 +259,7 @@ impl Keys<'_> {
             })
     }
 
-    fn numbers(&self, key: &'static str) -> Result<Vec<f64>, EurocYamlError> {
+    pub(super) fn numbers(&self, key: &'static str) -> Result<Vec<f64>, EurocYamlError> {
         let v = self.required(key)?;
         let wrong = || EurocYamlError::WrongType {
             key,
@@ -266,7 +274,7 @@ impl Keys<'_> {
     }
 
     /// `T_BS` as 16 row-major numbers: `{rows: 4, cols: 4, data: [16]}`, `[16]` or `[[4]; 4]`.
-    fn transform(&self, key: &'static str) -> Result<Isometry3<f64>, EurocYamlError> {
+    pub(super) fn transform(&self, key: &'static str) -> Result<Isometry3<f64>, EurocYamlError> {
         let v = self.required(key)?;
         let wrong = || EurocYamlError::WrongType {
             key,
@@ -330,7 +338,21 @@ fn parse_camera(keys: &Keys<'_>, name: &str) -> Result<CalibratedCamera, EurocYa
             problem: format!("{rate_hz} Hz must be positive"),
         });
     }
+    Ok(CalibratedCamera {
+        camera: pinhole(keys, name, "distortion_coefficients")?,
+        body_from_cam,
+        rate_hz: Some(rate_hz),
+    })
+}
 
+/// A pinhole camera with radial-tangential distortion: `resolution`, `camera_model`,
+/// `intrinsics`, `distortion_model` and the coefficients under `coefficients_key` (EuRoC's
+/// `distortion_coefficients`, Kalibr's `distortion_coeffs`).
+pub(super) fn pinhole(
+    keys: &Keys<'_>,
+    name: &str,
+    coefficients_key: &'static str,
+) -> Result<Camera, EurocYamlError> {
     let resolution = keys.numbers("resolution")?;
     let [w, h] = resolution[..] else {
         return Err(EurocYamlError::Invalid {
@@ -376,7 +398,7 @@ fn parse_camera(keys: &Keys<'_>, name: &str) -> Result<CalibratedCamera, EurocYa
             supported: "radial-tangential (radtan, plumb_bob)",
         });
     }
-    let coeffs = keys.numbers("distortion_coefficients")?;
+    let coeffs = keys.numbers(coefficients_key)?;
     let dist = match coeffs[..] {
         [k1, k2, p1, p2] => Distortion {
             k1,
@@ -388,7 +410,7 @@ fn parse_camera(keys: &Keys<'_>, name: &str) -> Result<CalibratedCamera, EurocYa
         [k1, k2, p1, p2, k3] => Distortion { k1, k2, p1, p2, k3 },
         _ => {
             return Err(EurocYamlError::Invalid {
-                key: "distortion_coefficients",
+                key: coefficients_key,
                 problem: format!(
                     "expected [k1, k2, p1, p2] or [k1, k2, p1, p2, k3], got {} numbers",
                     coeffs.len()
@@ -397,24 +419,24 @@ fn parse_camera(keys: &Keys<'_>, name: &str) -> Result<CalibratedCamera, EurocYa
         }
     };
 
-    let cam = CalibratedCamera {
-        camera: Camera {
-            name: name.to_string(),
-            width: w as u32,
-            height: h as u32,
-            fx,
-            fy,
-            cx,
-            cy,
-            dist,
-        },
-        body_from_cam,
-        rate_hz: Some(rate_hz),
+    let camera = Camera {
+        name: name.to_string(),
+        width: w as u32,
+        height: h as u32,
+        fx,
+        fy,
+        cx,
+        cy,
+        dist,
     };
     // Reuse the calibration checks (positive focal lengths, finite values).
     Calibration {
         medium: Medium::Air,
-        cameras: vec![cam.clone()],
+        cameras: vec![CalibratedCamera {
+            camera: camera.clone(),
+            body_from_cam: Isometry3::identity(),
+            rate_hz: None,
+        }],
         imu: None,
     }
     .validate()
@@ -422,7 +444,7 @@ fn parse_camera(keys: &Keys<'_>, name: &str) -> Result<CalibratedCamera, EurocYa
         key: "intrinsics",
         problem: source.to_string(),
     })?;
-    Ok(cam)
+    Ok(camera)
 }
 
 fn parse_imu(keys: &Keys<'_>, kind: ImuKind) -> Result<ImuCalibration, EurocYamlError> {

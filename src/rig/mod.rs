@@ -11,6 +11,7 @@
 pub mod calib;
 pub mod camera;
 pub mod euroc_yaml;
+pub mod kalibr;
 pub mod rigfile;
 
 pub use calib::{

@@ -1,0 +1,171 @@
+//! Calibration formats: a Kalibr camchain-imucam of EuRoC's rig imports to the numbers of its
+//! `sensor.yaml` files, reefmap's own calibration round-trips through Kalibr's files, and
+//! `reefmap process --calib` takes a Kalibr camchain as it takes reefmap's file.
+
+mod common;
+use common::{process_json, simulate};
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Isometry3;
+use reefmap::io::tum::read_tum;
+use reefmap::rig::Calibration;
+use reefmap::rig::euroc_yaml::{SensorYaml, read_sensor_yaml};
+use reefmap::rig::kalibr::{parse_camchain, to_camchain_string, to_imu_yaml_string};
+
+fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/kalibr")
+        .join(name)
+}
+
+fn pose_gap(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    (
+        (a.translation.vector - b.translation.vector).norm(),
+        a.rotation.angle_to(&b.rotation),
+    )
+}
+
+fn euroc_camera(n: usize) -> reefmap::rig::CalibratedCamera {
+    match read_sensor_yaml(
+        &data(&format!("euroc_cam{n}_sensor.yaml")),
+        &format!("cam{n}"),
+    ) {
+        Ok(SensorYaml::Camera(c)) => c,
+        other => panic!("cam{n}: {other:?}"),
+    }
+}
+
+#[test]
+fn euroc_as_a_kalibr_camchain_imports_to_its_sensor_yaml_numbers() {
+    let text = std::fs::read_to_string(data("euroc-camchain-imucam.yaml")).unwrap();
+    let kalibr = parse_camchain(&text, None).unwrap();
+    assert_eq!(kalibr.cameras.len(), 2);
+    // The time shift is zero: no IMU entry without Kalibr's imu.yaml.
+    assert!(kalibr.imu.is_none());
+    for (n, k) in kalibr.cameras.iter().enumerate() {
+        let e = euroc_camera(n);
+        assert_eq!(k.camera.name, e.camera.name);
+        assert_eq!(
+            (
+                k.camera.width,
+                k.camera.height,
+                k.camera.fx,
+                k.camera.fy,
+                k.camera.cx,
+                k.camera.cy
+            ),
+            (
+                e.camera.width,
+                e.camera.height,
+                e.camera.fx,
+                e.camera.fy,
+                e.camera.cx,
+                e.camera.cy
+            )
+        );
+        assert_eq!(k.camera.dist, e.camera.dist);
+        // EuRoC's T_BS is rigid to about 1e-9 only; both imports make it rigid.
+        let (t, r) = pose_gap(&k.body_from_cam, &e.body_from_cam);
+        assert!(t < 1e-8 && r < 1e-8, "cam{n}: {t} m, {r} rad");
+    }
+    // Without the T_cam_imu entries the body is cam0 and cam1 comes from T_cn_cnm1.
+    let mut chain = String::new();
+    let mut skip = 0;
+    for line in text.lines() {
+        if line.trim_start().starts_with("T_cam_imu") {
+            skip = 5;
+        }
+        if skip > 0 {
+            skip -= 1;
+            continue;
+        }
+        chain.push_str(line);
+        chain.push('\n');
+    }
+    let chained = parse_camchain(&chain, None).unwrap();
+    assert_eq!(chained.cameras[0].body_from_cam, Isometry3::identity());
+    let (e0, e1) = (euroc_camera(0), euroc_camera(1));
+    let (t, r) = pose_gap(
+        &chained.cameras[1].body_from_cam,
+        &(e0.body_from_cam.inverse() * e1.body_from_cam),
+    );
+    assert!(t < 1e-8 && r < 1e-8, "{t} m, {r} rad");
+    // cam1 without either transform cannot be placed.
+    let broken = chain.replace("T_cn_cnm1", "T_other");
+    let e = parse_camchain(&broken, None).unwrap_err().to_string();
+    assert!(e.contains("T_cn_cnm1"), "{e}");
+}
+
+#[test]
+fn reefmaps_calibration_round_trips_through_kalibrs_files() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut original =
+        Calibration::from_yaml_file(&root.join("calib/aquasensor_v1_water.yaml")).unwrap();
+    original.medium = reefmap::rig::Medium::Air;
+    let imu = original.imu.as_mut().unwrap();
+    assert_eq!(imu.body_from_imu, Isometry3::identity());
+    imu.time_offset_ns = 2_500_000;
+    let dir = tempfile::tempdir().unwrap();
+    let camchain = dir.path().join("rig-camchain-imucam.yaml");
+    std::fs::write(&camchain, to_camchain_string(&original).unwrap()).unwrap();
+    // Without the IMU's file the time shift has nowhere to go: refused, the key named.
+    let e = Calibration::from_file(&camchain).unwrap_err().to_string();
+    assert!(
+        e.contains("timeshift_cam_imu") && e.contains("imu.yaml"),
+        "{e}"
+    );
+    let imu = original.imu.as_ref().unwrap();
+    std::fs::write(dir.path().join("rig-imu.yaml"), to_imu_yaml_string(imu)).unwrap();
+    let back = Calibration::from_file(&camchain).unwrap();
+    assert_eq!(back.cameras.len(), original.cameras.len());
+    for (b, o) in back.cameras.iter().zip(&original.cameras) {
+        assert_eq!(b.camera, o.camera);
+        let (t, r) = pose_gap(&b.body_from_cam, &o.body_from_cam);
+        assert!(t < 1e-12 && r < 1e-12, "{}: {t} m, {r} rad", o.camera.name);
+    }
+    let b = back.imu.as_ref().unwrap();
+    assert_eq!(b.body_from_imu, imu.body_from_imu);
+    assert_eq!(
+        (b.rate_hz, b.time_offset_ns),
+        (imu.rate_hz, imu.time_offset_ns)
+    );
+    assert_eq!(
+        b.noise.gyro_noise_density_rad_s_sqrt_hz,
+        imu.noise.gyro_noise_density_rad_s_sqrt_hz
+    );
+    assert_eq!(
+        b.noise.accel_random_walk_m_s3_sqrt_hz,
+        imu.noise.accel_random_walk_m_s3_sqrt_hz
+    );
+    // A camera with k3 has no place in Kalibr's radtan.
+    let mut k3 = original.clone();
+    k3.cameras[0].camera.dist.k3 = 0.01;
+    assert!(to_camchain_string(&k3).is_err());
+}
+
+#[test]
+fn process_takes_a_kalibr_camchain_as_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    simulate(&dive, &["--seconds", "1", "--fps", "15", "--seed", "3"]);
+    let own = dive.join("calib.yaml");
+    let calib = Calibration::from_file(&own).unwrap();
+    let camchain = dir.path().join("dive-camchain-imucam.yaml");
+    std::fs::write(&camchain, to_camchain_string(&calib).unwrap()).unwrap();
+    if let Some(imu) = &calib.imu {
+        std::fs::write(dir.path().join("dive-imu.yaml"), to_imu_yaml_string(imu)).unwrap();
+    }
+    let (a, b) = (dir.path().join("own"), dir.path().join("kalibr"));
+    process_json(&dive, &a, &["--calib", own.to_str().unwrap()]);
+    process_json(&dive, &b, &["--calib", camchain.to_str().unwrap()]);
+    let (ta, tb) = (
+        read_tum(&a.join("trajectory.tum")).unwrap(),
+        read_tum(&b.join("trajectory.tum")).unwrap(),
+    );
+    assert_eq!(ta.len(), tb.len());
+    for (pa, pb) in ta.iter().zip(&tb) {
+        let (t, r) = pose_gap(&pa.world_from_frame, &pb.world_from_frame);
+        assert!(t < 1e-6 && r < 1e-6, "{t} m, {r} rad");
+    }
+}
