@@ -1,6 +1,7 @@
-//! Calibration formats: a Kalibr camchain-imucam of EuRoC's rig imports to the numbers of its
-//! `sensor.yaml` files, reefmap's own calibration round-trips through Kalibr's files, and
-//! `reefmap process --calib` takes a Kalibr camchain as it takes reefmap's file.
+//! Calibration formats: EuRoC's rig as a Kalibr camchain-imucam and as OpenCV's FileStorage
+//! files (written by OpenCV itself) imports to the numbers of its `sensor.yaml` files, reefmap's
+//! own calibration round-trips through Kalibr's files, and `reefmap process --calib` takes a
+//! Kalibr camchain as it takes reefmap's file.
 
 mod common;
 use common::{process_json, simulate};
@@ -15,7 +16,7 @@ use reefmap::rig::kalibr::{parse_camchain, to_camchain_string, to_imu_yaml_strin
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/kalibr")
+        .join("tests/data/calib")
         .join(name)
 }
 
@@ -95,6 +96,51 @@ fn euroc_as_a_kalibr_camchain_imports_to_its_sensor_yaml_numbers() {
     let broken = chain.replace("T_cn_cnm1", "T_other");
     let e = parse_camchain(&broken, None).unwrap_err().to_string();
     assert!(e.contains("T_cn_cnm1"), "{e}");
+}
+
+#[test]
+fn euroc_as_opencv_files_imports_to_its_sensor_yaml_numbers() {
+    let (e0, e1) = (euroc_camera(0), euroc_camera(1));
+    let same_intrinsics = |a: &reefmap::rig::Camera, b: &reefmap::rig::Camera| {
+        assert_eq!((a.width, a.height), (b.width, b.height));
+        for (x, y) in [(a.fx, b.fx), (a.fy, b.fy), (a.cx, b.cx), (a.cy, b.cy)] {
+            assert_eq!(x, y);
+        }
+        assert_eq!(a.dist, b.dist);
+    };
+    let stereo = Calibration::from_file(&data("euroc-opencv-stereo.yml")).unwrap();
+    assert_eq!(stereo.cameras.len(), 2);
+    assert!(stereo.imu.is_none());
+    same_intrinsics(&stereo.cameras[0].camera, &e0.camera);
+    same_intrinsics(&stereo.cameras[1].camera, &e1.camera);
+    // The body is cam0; R, T place cam1 relative to it.
+    assert_eq!(stereo.cameras[0].body_from_cam, Isometry3::identity());
+    let (t, r) = pose_gap(
+        &stereo.cameras[1].body_from_cam,
+        &(e0.body_from_cam.inverse() * e1.body_from_cam),
+    );
+    assert!(t < 1e-8 && r < 1e-8, "{t} m, {r} rad");
+    // The same rig as a Kalibr camchain: the same relative pose.
+    let text = std::fs::read_to_string(data("euroc-camchain-imucam.yaml")).unwrap();
+    let kalibr = parse_camchain(&text, None).unwrap();
+    let (t, r) = pose_gap(
+        &stereo.cameras[1].body_from_cam,
+        &(kalibr.cameras[0].body_from_cam.inverse() * kalibr.cameras[1].body_from_cam),
+    );
+    assert!(t < 1e-8 && r < 1e-8, "{t} m, {r} rad");
+    let single = Calibration::from_file(&data("euroc-opencv-cam0.yml")).unwrap();
+    assert_eq!(single.cameras.len(), 1);
+    same_intrinsics(&single.cameras[0].camera, &e0.camera);
+    // A camera matrix with skew, or a missing size, is refused with the key named.
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.yml");
+    let text = std::fs::read_to_string(data("euroc-opencv-cam0.yml")).unwrap();
+    std::fs::write(&bad, text.replacen("458.654, 0.,", "458.654, 0.5,", 1)).unwrap();
+    let e = Calibration::from_file(&bad).unwrap_err().to_string();
+    assert!(e.contains("camera_matrix") && e.contains("skew"), "{e}");
+    std::fs::write(&bad, text.replace("image_width", "width")).unwrap();
+    let e = Calibration::from_file(&bad).unwrap_err().to_string();
+    assert!(e.contains("image_width"), "{e}");
 }
 
 #[test]

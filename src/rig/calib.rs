@@ -218,14 +218,21 @@ impl Calibration {
         Ok(())
     }
 
-    /// Read a calibration in any format reefmap imports: a Kalibr camchain (detected by its
-    /// `cam0` entry; with Kalibr's `imu.yaml` where it sits beside a `camchain-imucam.yaml`,
-    /// see [`super::kalibr`]) or reefmap's own file.
+    /// Read a calibration in any format reefmap imports: an OpenCV `FileStorage` file (detected
+    /// by its `camera_matrix`, `M1` or `K1`, see [`super::opencv_yaml`]), a Kalibr camchain
+    /// (detected by its `cam0` entry; with Kalibr's `imu.yaml` where it sits beside a
+    /// `camchain-imucam.yaml`, see [`super::kalibr`]) or reefmap's own file.
     ///
     /// # Errors
     /// As [`Self::from_yaml_file`], or the camchain's problem.
     pub fn from_file(path: &Path) -> Result<Self, CalibError> {
         let text = std::fs::read_to_string(path)?;
+        if super::opencv_yaml::is_opencv_calibration(&text) {
+            let calib = super::opencv_yaml::parse_opencv_calibration(&text)
+                .map_err(|e| CalibError::Invalid(format!("OpenCV calibration: {e}")))?;
+            calib.validate()?;
+            return Ok(calib);
+        }
         if !super::kalibr::is_camchain(&text) {
             return Self::from_yaml_str(&text);
         }

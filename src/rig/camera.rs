@@ -138,6 +138,24 @@ pub struct Distortion {
     pub k3: f64,
 }
 
+impl Distortion {
+    /// From coefficients in OpenCV's order, `k1 k2 p1 p2` or `k1 k2 p1 p2 k3`; `None` for any
+    /// other count.
+    pub fn from_coefficients(c: &[f64]) -> Option<Self> {
+        match *c {
+            [k1, k2, p1, p2] => Some(Self {
+                k1,
+                k2,
+                p1,
+                p2,
+                k3: 0.0,
+            }),
+            [k1, k2, p1, p2, k3] => Some(Self { k1, k2, p1, p2, k3 }),
+            _ => None,
+        }
+    }
+}
+
 impl From<[f64; 5]> for Distortion {
     fn from([k1, k2, p1, p2, k3]: [f64; 5]) -> Self {
         Self { k1, k2, p1, p2, k3 }

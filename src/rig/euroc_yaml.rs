@@ -399,25 +399,13 @@ pub(super) fn pinhole(
         });
     }
     let coeffs = keys.numbers(coefficients_key)?;
-    let dist = match coeffs[..] {
-        [k1, k2, p1, p2] => Distortion {
-            k1,
-            k2,
-            p1,
-            p2,
-            k3: 0.0,
-        },
-        [k1, k2, p1, p2, k3] => Distortion { k1, k2, p1, p2, k3 },
-        _ => {
-            return Err(EurocYamlError::Invalid {
-                key: coefficients_key,
-                problem: format!(
-                    "expected [k1, k2, p1, p2] or [k1, k2, p1, p2, k3], got {} numbers",
-                    coeffs.len()
-                ),
-            });
-        }
-    };
+    let dist = Distortion::from_coefficients(&coeffs).ok_or_else(|| EurocYamlError::Invalid {
+        key: coefficients_key,
+        problem: format!(
+            "expected [k1, k2, p1, p2] or [k1, k2, p1, p2, k3], got {} numbers",
+            coeffs.len()
+        ),
+    })?;
 
     let camera = Camera {
         name: name.to_string(),

@@ -12,6 +12,7 @@ pub mod calib;
 pub mod camera;
 pub mod euroc_yaml;
 pub mod kalibr;
+pub mod opencv_yaml;
 pub mod rigfile;
 
 pub use calib::{

@@ -2,7 +2,7 @@
 from the dataset's mav0/camN/) as Kalibr writes a camchain-imucam.
 
 Run from the repository root: python -m venv /tmp/venv && /tmp/venv/bin/pip install numpy pyyaml
-&& /tmp/venv/bin/python tests/data/kalibr/make.py
+&& /tmp/venv/bin/python tests/data/calib/make.py
 
 Kalibr's T_cam_imu maps IMU coordinates into the camera's: the inverse of EuRoC's T_BS (the body
 is the IMU). T_cn_cnm1 maps camera n-1's coordinates into camera n's: T_c1_imu T_c0_imu^-1.
@@ -11,7 +11,7 @@ is the IMU). T_cn_cnm1 maps camera n-1's coordinates into camera n's: T_c1_imu T
 import numpy as np
 import yaml
 
-DIR = "tests/data/kalibr/"
+DIR = "tests/data/calib/"
 
 
 def sensor(name):
