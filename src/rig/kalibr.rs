@@ -56,8 +56,8 @@ pub fn parse_camchain(text: &str, imu_yaml: Option<&str>) -> Result<Calibration,
         });
     };
     let mut cameras: Vec<CalibratedCamera> = Vec::new();
-    // `T_cam_imu` of cam0, when the chain has one: the body is then the IMU.
-    let mut imu_from_cam0: Option<Isometry3<f64>> = None;
+    // Whether cam0 has a `T_cam_imu`: the body is then the IMU.
+    let mut body_is_imu = false;
     let mut time_offset_s = 0.0;
     for n in 0.. {
         let name = format!("cam{n}");
@@ -79,13 +79,14 @@ pub fn parse_camchain(text: &str, imu_yaml: Option<&str>) -> Result<Calibration,
         let body_from_cam = if has("T_cam_imu") {
             let cam_from_imu = keys.transform("T_cam_imu")?;
             if n == 0 {
-                imu_from_cam0 = Some(cam_from_imu.inverse());
+                body_is_imu = true;
                 time_offset_s = keys.optional_number("timeshift_cam_imu")?.unwrap_or(0.0);
             }
-            match imu_from_cam0 {
-                Some(_) => cam_from_imu.inverse(),
+            if body_is_imu {
+                cam_from_imu.inverse()
+            } else {
                 // cam0 had none: the body is cam0, and this camera's IMU pose is not used.
-                None => chained(&keys, &cameras)?,
+                chained(&keys, &cameras)?
             }
         } else if n == 0 {
             Isometry3::identity()
@@ -105,9 +106,9 @@ pub fn parse_camchain(text: &str, imu_yaml: Option<&str>) -> Result<Calibration,
         });
     }
     let time_offset_ns = (time_offset_s * 1e9).round() as i64;
-    let imu = match (imu_from_cam0, imu_yaml) {
-        (Some(_), Some(text)) => Some(parse_imu_yaml(text, time_offset_ns)?),
-        (Some(_), None) if time_offset_ns != 0 => {
+    let imu = match (body_is_imu, imu_yaml) {
+        (true, Some(text)) => Some(parse_imu_yaml(text, time_offset_ns)?),
+        (true, None) if time_offset_ns != 0 => {
             return Err(EurocYamlError::Invalid {
                 key: "timeshift_cam_imu",
                 problem: format!(
