@@ -6,8 +6,9 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use reefmap::enhance::{
     AdaptiveMedianParams, ClaheParams, DcpParams, EnhanceParams, HazeLinesParams, IamfParams,
-    MedianParams, Method, adaptive_median, clahe, clahe_gray, dehaze, enhance as run_method,
-    haze_lines, iamf, improved_adaptive_median, mean_gradient, median, psnr, ssim, uciqe, uiqm,
+    MedianParams, Method, SedimentParams, SedimentStream, adaptive_median, clahe, clahe_gray,
+    dehaze, enhance as run_method, haze_lines, iamf, improved_adaptive_median, mean_gradient,
+    median, psnr, ssim, uciqe, uiqm,
 };
 use reefmap::sim::pair::ideal_pair;
 
@@ -68,7 +69,8 @@ fn enhance(c: &mut Criterion) {
     }
     group.sample_size(30);
     // The sediment pipeline: iamf classifies first (the blue-green colour frame is clean and
-    // passes through; gray frames are always filtered), improved_adaptive_median always filters.
+    // passes through; a gray frame judged alone is filtered), improved_adaptive_median always
+    // filters.
     for (name, img) in [("gray", &gray), ("rgb", &rgb)] {
         group.bench_function(format!("iamf/{name}/640x480"), |b| {
             b.iter(|| iamf(img, &IamfParams::default()))
@@ -77,6 +79,16 @@ fn enhance(c: &mut Criterion) {
             b.iter(|| improved_adaptive_median(img, &IamfParams::default()))
         });
     }
+    // The gray stream classifier with a full 5 s baseline (150 frames at 30 fps) behind it:
+    // the cost of judging one frame of a recording.
+    group.bench_function("sediment_stream/gray/640x480", |b| {
+        let mut stream = SedimentStream::new(SedimentParams::default());
+        let frame_ns = 33_333_333;
+        for k in 0..150 {
+            stream.classify(&gray, k * frame_ns);
+        }
+        b.iter(|| stream.classify(&gray, 150 * frame_ns))
+    });
     let (a, b2) = (
         image::DynamicImage::ImageLuma8(pair.left.clone()),
         image::DynamicImage::ImageLuma8(pair.right.clone()),

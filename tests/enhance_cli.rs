@@ -172,6 +172,58 @@ fn one_image_and_a_recording() {
     assert_eq!(v["images"], n);
 }
 
+/// Issue 14: a gray recording's frames are judged against their own camera's earlier ones,
+/// scored against `sim.json`: the plume's frames are filtered, the clean ones pass untouched
+/// (each camera's first frame, with nothing to compare with, is filtered).
+#[test]
+fn iamf_judges_a_gray_recordings_frames_against_their_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    common::simulate(
+        &dive,
+        &["--seconds", "3", "--fps", "5", "--sediment", "1:1"],
+    );
+    let out = dir.path().join("out");
+    let v = run_json(&[
+        "enhance",
+        dive.to_str().unwrap(),
+        "--method",
+        "iamf",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    let sim: Value =
+        serde_json::from_str(&std::fs::read_to_string(dive.join("sim.json")).unwrap()).unwrap();
+    let s = &v["sediment"];
+    let holding: u64 = (0..3)
+        .map(|c| {
+            sim["sediment_frames"][format!("cam{c}")]
+                .as_array()
+                .unwrap()
+                .len() as u64
+        })
+        .sum();
+    assert!(holding >= 6, "{sim}");
+    assert_eq!(s["true_positive"], holding, "{s}");
+    assert_eq!(s["false_positive"], 3, "only the first frames: {s}");
+    let frames = sim["frames"].as_u64().unwrap() as usize;
+    let params = reefmap::enhance::IamfParams::default();
+    for (k, image) in v["per_image"].as_array().unwrap().iter().enumerate() {
+        let (camera, index) = (format!("cam{}", k / frames), k % frames);
+        let name = image["name"].as_str().unwrap();
+        let input = image::open(dive.join("mav0").join(&camera).join("data").join(name)).unwrap();
+        let written = image::open(out.join(&camera).join(name)).unwrap();
+        let expected = if image["sediment"] == true {
+            reefmap::enhance::improved_adaptive_median(&input, &params)
+        } else {
+            input.clone()
+        };
+        assert_eq!(written.as_bytes(), expected.as_bytes(), "{camera} {index}");
+        assert_eq!(image["sediment_fraction"].is_null(), index == 0, "{image}");
+    }
+}
+
 #[test]
 fn bad_input_is_one_line_and_exit_2() {
     let dir = tempfile::tempdir().unwrap();

@@ -21,7 +21,9 @@ use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use serde::Serialize;
 
 use super::{bad_argument, bad_input};
-use crate::enhance::{EnhanceParams, Method, enhance, mean_gradient, psnr, ssim, uciqe, uiqm};
+use crate::enhance::{
+    EnhanceParams, Method, StreamEnhancer, enhance, mean_gradient, psnr, ssim, uciqe, uiqm,
+};
 use crate::io::euroc::{ReadOptions, read_euroc, read_image};
 
 /// File extensions read as images in a folder.
@@ -66,8 +68,9 @@ struct StudyRow {
 
 /// One input image and where its output goes.
 struct Job {
-    /// A recording's camera and the image's index in it.
-    camera: Option<(String, usize)>,
+    /// A recording's camera, the image's index in it and its time stamp: the camera's
+    /// images are one stream, enhanced in time order.
+    camera: Option<(String, usize, i64)>,
     input: PathBuf,
     /// The name the reference is looked up by (the file stem).
     stem: String,
@@ -106,6 +109,12 @@ struct ImageScore {
     ms: f64,
     #[serde(flatten)]
     scores: Scores,
+    /// `iamf`: whether the classifier judged the image to hold sediment.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sediment: Option<bool>,
+    /// `iamf`: the classifier's weighted fraction, where it measured one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sediment_fraction: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -225,7 +234,7 @@ fn jobs(input: &Path, out: &Path) -> anyhow::Result<Vec<Job>> {
             .iter()
             .flat_map(|cam| {
                 cam.entries.iter().enumerate().map(move |(i, e)| Job {
-                    camera: Some((cam.name.clone(), i)),
+                    camera: Some((cam.name.clone(), i, e.t_ns)),
                     input: e.path.clone(),
                     stem: stem(&e.path),
                     output: out.join(&cam.name).join(format!("{}.png", stem(&e.path))),
@@ -363,6 +372,9 @@ impl Args {
             None
         };
         let mut sediment = truth.as_ref().map(|_| SedimentScore::default());
+        // A recording's cameras are streams; any other image is judged alone.
+        let mut streams: std::collections::HashMap<String, StreamEnhancer> =
+            std::collections::HashMap::new();
         let mut pass_ms = vec![0.0; self.repeat];
         let mut scores = Vec::with_capacity(jobs.len());
         for job in &jobs {
@@ -377,22 +389,35 @@ impl Args {
                 }
                 None => None,
             };
-            if let (Some(score), Some(truth), Some((camera, index))) =
-                (sediment.as_mut(), truth.as_ref(), job.camera.as_ref())
-            {
-                let verdict = crate::enhance::classify(&img, &params.iamf.sediment);
-                let holds = truth.get(camera).is_some_and(|f| f.contains(index));
-                score.add(verdict.sediment, holds);
-            }
+            let mut alone = StreamEnhancer::new(method, params);
+            let (stream, t_ns) = match &job.camera {
+                Some((camera, _, t_ns)) => (
+                    streams
+                        .entry(camera.clone())
+                        .or_insert_with(|| StreamEnhancer::new(method, params)),
+                    *t_ns,
+                ),
+                None => (&mut alone, 0),
+            };
             let mut out = None;
             let mut times = Vec::with_capacity(self.repeat);
             for pass in &mut pass_ms {
                 let start = Instant::now();
-                let result = enhance(&img, method, &params).map_err(bad_argument)?;
+                let result = stream.enhance(&img, t_ns).map_err(bad_argument)?;
                 let ms = start.elapsed().as_secs_f64() * 1e3;
                 *pass += ms;
                 times.push(ms);
                 out = Some(result);
+            }
+            let verdict = stream.last_verdict();
+            if let (Some(score), Some(truth), Some((camera, index, _)), Some(v)) = (
+                sediment.as_mut(),
+                truth.as_ref(),
+                job.camera.as_ref(),
+                verdict,
+            ) {
+                let holds = truth.get(camera).is_some_and(|f| f.contains(index));
+                score.add(v.sediment, holds);
             }
             let Some(out) = out else { continue };
             if let Some(dir) = job.output.parent() {
@@ -429,6 +454,8 @@ impl Args {
                     uciqe: uciqe(&out),
                     uiqm: uiqm(&out).uiqm,
                 },
+                sediment: verdict.map(|v| v.sediment),
+                sediment_fraction: verdict.and_then(|v| v.weighted_fraction),
             });
         }
         let n = scores.len();

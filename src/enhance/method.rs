@@ -14,7 +14,9 @@ use super::dcp::{DcpParams, dehaze};
 use super::hazelines::{HazeLinesError, HazeLinesParams, haze_lines};
 use super::histeq::{HistEq, hist_eq};
 use super::median::{AdaptiveMedianParams, MedianError, MedianParams, median};
-use super::sediment::{IamfParams, iamf};
+use super::sediment::{
+    IamfParams, SedimentStream, SedimentVerdict, iamf, improved_adaptive_median,
+};
 
 /// An enhancement method, by its command-line name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize)]
@@ -169,17 +171,7 @@ pub fn enhance(
     method: Method,
     params: &EnhanceParams,
 ) -> Result<DynamicImage, EnhanceError> {
-    // One kind out for each kind in: 8-bit gray or RGB.
-    let img = if matches!(
-        img,
-        DynamicImage::ImageLuma8(_) | DynamicImage::ImageRgb8(_)
-    ) {
-        std::borrow::Cow::Borrowed(img)
-    } else if img.color().has_color() {
-        std::borrow::Cow::Owned(DynamicImage::ImageRgb8(img.to_rgb8()))
-    } else {
-        std::borrow::Cow::Owned(DynamicImage::ImageLuma8(img.to_luma8()))
-    };
+    let img = gray_or_rgb(img);
     let img = img.as_ref();
     Ok(match method {
         Method::None => img.clone(),
@@ -205,6 +197,79 @@ pub fn enhance(
         Method::HazeLines => haze_lines(img, &params.haze_lines, false)?,
         Method::HazeLinesUw => haze_lines(img, &params.haze_lines, true)?,
     })
+}
+
+/// One kind out for each kind in: 8-bit gray or RGB, borrowed where `img` is one already.
+fn gray_or_rgb(img: &DynamicImage) -> std::borrow::Cow<'_, DynamicImage> {
+    if matches!(
+        img,
+        DynamicImage::ImageLuma8(_) | DynamicImage::ImageRgb8(_)
+    ) {
+        std::borrow::Cow::Borrowed(img)
+    } else if img.color().has_color() {
+        std::borrow::Cow::Owned(DynamicImage::ImageRgb8(img.to_rgb8()))
+    } else {
+        std::borrow::Cow::Owned(DynamicImage::ImageLuma8(img.to_luma8()))
+    }
+}
+
+/// A method run over one camera's frames in time order: `iamf` judges gray frames against
+/// the camera's earlier ones ([`SedimentStream`]); every other method, and colour frames,
+/// are [`enhance`]'s.
+///
+/// ```
+/// use reefmap::enhance::{EnhanceParams, Method, StreamEnhancer};
+/// let frame = image::DynamicImage::ImageLuma8(image::GrayImage::from_fn(80, 60, |x, y| {
+///     image::Luma([90 + ((x * 7 + y * 3) % 30) as u8])
+/// }));
+/// let mut camera = StreamEnhancer::new(Method::Iamf, EnhanceParams::default());
+/// camera.enhance(&frame, 0).unwrap();
+/// // The same view a frame later: clean, so it passes untouched.
+/// assert_eq!(camera.enhance(&frame, 33_000_000).unwrap(), frame);
+/// assert_eq!(camera.last_verdict().map(|v| v.sediment), Some(false));
+/// ```
+#[derive(Debug, Clone)]
+pub struct StreamEnhancer {
+    method: Method,
+    params: EnhanceParams,
+    sediment: SedimentStream,
+    last: Option<SedimentVerdict>,
+}
+
+impl StreamEnhancer {
+    pub fn new(method: Method, params: EnhanceParams) -> Self {
+        Self {
+            method,
+            sediment: SedimentStream::new(params.iamf.sediment),
+            params,
+            last: None,
+        }
+    }
+
+    /// The camera's frame taken at `t_ns`, enhanced. Enhancing a frame again (to time it)
+    /// judges it as the first time.
+    ///
+    /// # Errors
+    /// As [`enhance`].
+    pub fn enhance(&mut self, img: &DynamicImage, t_ns: i64) -> Result<DynamicImage, EnhanceError> {
+        if self.method != Method::Iamf {
+            return enhance(img, self.method, &self.params);
+        }
+        let img = gray_or_rgb(img);
+        let img = img.as_ref();
+        let verdict = self.sediment.classify(img, t_ns);
+        self.last = Some(verdict);
+        Ok(if verdict.sediment {
+            improved_adaptive_median(img, &self.params.iamf)
+        } else {
+            img.clone()
+        })
+    }
+
+    /// The sediment classifier's verdict on the last frame (`iamf` only).
+    pub fn last_verdict(&self) -> Option<SedimentVerdict> {
+        self.last
+    }
 }
 
 #[cfg(test)]
@@ -280,5 +345,25 @@ mod tests {
             ..EnhanceParams::default()
         };
         assert!(enhance(img, Method::WhitePatchP99, &p).is_err());
+    }
+
+    #[test]
+    fn a_stream_runs_every_method_but_iamf_as_enhance_does() {
+        let p = EnhanceParams::default();
+        for img in inputs() {
+            for m in Method::per_frame() {
+                if m == Method::Iamf && !img.color().has_color() {
+                    continue;
+                }
+                let mut stream = StreamEnhancer::new(m, p);
+                for t in 0..2 {
+                    assert_eq!(
+                        stream.enhance(&img, t * 33_000_000).unwrap(),
+                        enhance(&img, m, &p).unwrap(),
+                        "{m}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -40,11 +40,12 @@ pub use dcp::{DcpParams, dehaze};
 pub use hazelines::{HazeLinesError, HazeLinesParams, haze_lines};
 pub use histeq::{HistEq, hist_eq};
 pub use median::{AdaptiveMedianParams, MedianError, MedianParams, adaptive_median, median};
-pub use method::{EnhanceError, EnhanceParams, Method, enhance};
+pub use method::{EnhanceError, EnhanceParams, Method, StreamEnhancer, enhance};
 pub use metrics::{MetricsError, psnr, ssim};
 pub use quality::{Uiqm, mean_gradient, uciqe, uiqm};
 pub use sediment::{
-    GrayRule, IamfParams, SedimentParams, SedimentVerdict, classify, iamf, improved_adaptive_median,
+    GrayRule, IamfParams, SedimentParams, SedimentStream, SedimentVerdict, classify, iamf,
+    improved_adaptive_median,
 };
 
 /// `x` in `[0, 255]` rounded to the nearest level, ties to even (`cvRound`, as OpenCV's

@@ -26,18 +26,47 @@
 //! 0.088, which misses the thin plumes at the stretches' ends. The dives scored in the issue's
 //! report use seed 1, never used for the choice.
 //!
-//! Gray frames have no hue, and no value or texture rule tried here separates the simulated
-//! gray dives (`aquasensor-v1`, same seeds): a plume over sand or rock looks like either in
-//! luminance, and turbid water flattens every frame's texture as much as the plume does. So
-//! the default [`GrayRule::AlwaysFilter`] judges every gray frame to hold sediment (it is
-//! filtered; the reported fraction is the texture rule's). [`GrayRule::Texture`] calls a pixel
+//! Gray frames have no hue, and no rule that looks at one gray frame alone separated the
+//! simulated gray dives (`aquasensor-v1`, same seeds): a plume over sand or rock looks like
+//! either in luminance, and turbid water flattens every frame's texture as much as the plume
+//! does. What does separate them is the frame against its own camera's recent frames: a plume
+//! brightens the part of the view it covers (its backscatter) and, in clear water, takes away
+//! that part's fine texture, where the view's own content, sand or rock, keeps its level and
+//! texture from frame to frame or changes both together. So gray frames of a stream (a
+//! recording's camera, in time order: [`SedimentStream`]) are judged by [`GrayRule::Stream`],
+//! the default:
+//!
+//! - the frame is cut into blocks of about [`SedimentParams::gray_block`] pixels (40: 16 x 12
+//!   on a 640x480 frame), and each block gives its median level `m` and its texture, the gap
+//!   `g` from its 10th percentile to its median (bright marine snow does not move either);
+//! - the block's baseline is the median of each over the same block in the stream's frames of
+//!   the last [`SedimentParams::gray_baseline_s`] seconds (5): `m0`, `g0`;
+//! - the block is sediment-like when it has brightened, `m - m0 >` [`SedimentParams::gray_rise`]
+//!   (12 levels), and has not gained texture, `g <=` [`SedimentParams::gray_gap_ratio`]
+//!   `* g0` (0.6);
+//! - blocks are weighted by the row of their centre, as pixels are for colour, and the frame
+//!   holds sediment when the weighted fraction reaches [`SedimentParams::gray_stream_threshold`].
+//!
+//! Every frame enters the baseline, so a plume that covers the same part of the view for more
+//! than half the baseline's span becomes the baseline and is no longer seen (a baseline of
+//! clean frames only could lock out every later frame after a lasting change of scene). A
+//! stream's first frame has nothing to compare with and is filtered, as is a gray image judged
+//! alone ([`classify`], [`iamf`]). The parameters were chosen on simulated gray training dives,
+//! seeds 101 (clear) and 102 (turbid) with `--seconds 10 --fps 5 --sediment 3:3`, and seeds
+//! 103 (clear, 20 s) and 104 (turbid, 10 s) without sediment at the rig's 30 fps, every camera:
+//! on a grid of rises 8-16 levels and gap ratios 0.6-0.9, (12, 0.6) was the one whose
+//! sediment frames' smallest fraction stood furthest above the clean frames' largest
+//! (0.046 against 0.039: all 3000 frames right), and the threshold is their geometric mean.
+//! The dives scored in the issue's report use other seeds.
+//!
+//! The single-frame rules are kept as options: [`GrayRule::Texture`] calls a pixel
 //! sediment-like when its value is in `[val_min, val_max]` and the standard deviation of the
 //! gray levels in the [`SedimentParams::gray_window`]-square around it is at most
 //! [`SedimentParams::gray_max_std`] levels (a low-contrast, mid-gray haze), with the same row
 //! weights and [`SedimentParams::gray_threshold`]; [`GrayRule::RelativeTexture`] compares the
-//! window's deviation with the frame's median one instead. On the training dives the best
+//! window's deviation with the frame's median one instead. On the 5 fps training dives the best
 //! thresholds of either were right on 265 and 256 of 300 frames, no better than calling every
-//! frame clean (246).
+//! frame clean (246). [`GrayRule::AlwaysFilter`] filters every gray frame.
 //!
 //! # The improved adaptive median filter ([`improved_adaptive_median`])
 //!
@@ -73,6 +102,8 @@
 //! order, as the per-pixel path settles them. Other parameters take the per-pixel path. The
 //! tests hold the two paths, and the AVX2 build of the blocks, equal on images full of ties.
 
+use std::collections::VecDeque;
+
 use image::DynamicImage;
 use rayon::prelude::*;
 
@@ -80,6 +111,9 @@ use rayon::prelude::*;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum GrayRule {
+    /// Blocks brightened and smoothed against the stream's recent frames (module docs); a
+    /// frame judged alone, without a stream, is filtered.
+    Stream,
     /// Low local texture at a mid value (see the module docs).
     Texture,
     /// Local texture low against the frame's own: the window's standard deviation at most
@@ -119,6 +153,19 @@ pub struct SedimentParams {
     pub gray_threshold: f64,
     /// [`GrayRule::RelativeTexture`]'s share of the frame's median standard deviation.
     pub gray_rel_std: f32,
+    /// [`GrayRule::Stream`]: the blocks' side (pixels; the frame is cut into
+    /// `max(1, width / side)` x `max(1, height / side)` near-equal blocks).
+    pub gray_block: u32,
+    /// [`GrayRule::Stream`]: how far back the baseline reaches (seconds).
+    pub gray_baseline_s: f64,
+    /// [`GrayRule::Stream`]: the rise of a block's median over its baseline's (gray levels)
+    /// beyond which it may be sediment.
+    pub gray_rise: f32,
+    /// [`GrayRule::Stream`]: the largest share of its baseline's texture a sediment block keeps.
+    pub gray_gap_ratio: f32,
+    /// [`GrayRule::Stream`]: weighted fraction of sediment blocks from which a frame holds
+    /// sediment.
+    pub gray_stream_threshold: f64,
 }
 
 impl Default for SedimentParams {
@@ -134,21 +181,32 @@ impl Default for SedimentParams {
             upper_weight: 1.0,
             lower_weight: 0.5,
             threshold: 0.03,
-            gray: GrayRule::AlwaysFilter,
+            gray: GrayRule::Stream,
             gray_window: 7,
             gray_max_std: 4.0,
             gray_threshold: 0.2,
             gray_rel_std: 0.5,
+            gray_block: 40,
+            gray_baseline_s: 5.0,
+            gray_rise: 12.0,
+            gray_gap_ratio: 0.6,
+            gray_stream_threshold: GRAY_STREAM_THRESHOLD,
         }
     }
 }
 
+/// [`SedimentParams::gray_stream_threshold`]'s default (module docs: the geometric mean of
+/// the training dives' smallest sediment fraction, 0.046, and largest clean one, 0.039).
+const GRAY_STREAM_THRESHOLD: f64 = 0.042;
+
 /// The classifier's outcome.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SedimentVerdict {
-    /// Row-weighted share of sediment-like pixels, in `[0, 1]`.
-    pub weighted_fraction: f64,
-    /// Whether the frame holds sediment (`weighted_fraction >= threshold`).
+    /// Row-weighted share of sediment-like pixels (blocks, for [`GrayRule::Stream`]), in
+    /// `[0, 1]`; `None` where the frame could not be measured (a gray frame with nothing to
+    /// compare with under [`GrayRule::Stream`]).
+    pub weighted_fraction: Option<f64>,
+    /// Whether the frame holds sediment (`weighted_fraction >= threshold`, or no measure).
     pub sediment: bool,
 }
 
@@ -258,26 +316,35 @@ fn gray_mask(px: &[u8], w: usize, h: usize, p: &SedimentParams) -> Vec<bool> {
         .collect()
 }
 
-/// Classify a frame as holding sediment or not (module docs).
+/// Classify a frame as holding sediment or not (module docs), the frame judged alone: a gray
+/// frame under [`GrayRule::Stream`] has nothing to compare with and holds sediment (use a
+/// [`SedimentStream`] for a camera's frames in time order).
 ///
 /// # Example
 /// ```
 /// use reefmap::enhance::{SedimentParams, classify};
 /// let blue = image::RgbImage::from_pixel(64, 48, image::Rgb([20, 90, 130]));
 /// let v = classify(&image::DynamicImage::ImageRgb8(blue), &SedimentParams::default());
-/// assert!(!v.sediment && v.weighted_fraction == 0.0);
+/// assert!(!v.sediment && v.weighted_fraction == Some(0.0));
 /// ```
 pub fn classify(img: &DynamicImage, p: &SedimentParams) -> SedimentVerdict {
     let (w, h) = (img.width() as usize, img.height() as usize);
     if w == 0 || h == 0 {
         return SedimentVerdict {
-            weighted_fraction: 0.0,
+            weighted_fraction: Some(0.0),
             sediment: false,
+        };
+    }
+    let gray = !img.color().has_color();
+    if gray && p.gray == GrayRule::Stream {
+        return SedimentVerdict {
+            weighted_fraction: None,
+            sediment: true,
         };
     }
     let weights = row_weights(h, p);
     let total: f64 = weights.iter().sum::<f64>() * w as f64;
-    let (count_rows, threshold, always): (Vec<usize>, f64, bool) = if img.color().has_color() {
+    let (count_rows, threshold, always): (Vec<usize>, f64, bool) = if !gray {
         let rgb = img.to_rgb8();
         let counts = rgb
             .as_raw()
@@ -310,8 +377,195 @@ pub fn classify(img: &DynamicImage, p: &SedimentParams) -> SedimentVerdict {
         .sum();
     let weighted_fraction = if total > 0.0 { weighted / total } else { 0.0 };
     SedimentVerdict {
-        weighted_fraction,
+        weighted_fraction: Some(weighted_fraction),
         sediment: always || weighted_fraction >= threshold,
+    }
+}
+
+/// One gray frame's blocks for [`GrayRule::Stream`]: per block, in row-major order, its
+/// median level and its texture (the median less the 10th percentile), each the lower of the
+/// two middle samples' ranks (`sorted[floor(q (n - 1))]`).
+#[derive(Debug, Clone, PartialEq)]
+struct Blocks8 {
+    cols: usize,
+    rows: usize,
+    level: Vec<u8>,
+    gap: Vec<u8>,
+    /// Each block row's weight (module docs).
+    row_weight: Vec<f64>,
+}
+
+/// The `i`-th of `n` near-equal parts of `0..len`.
+fn part(i: usize, n: usize, len: usize) -> std::ops::Range<usize> {
+    i * len / n..(i + 1) * len / n
+}
+
+/// The blocks of a `w` x `h` gray plane (`w`, `h` > 0).
+fn block_stats(px: &[u8], w: usize, h: usize, p: &SedimentParams) -> Blocks8 {
+    let side = p.gray_block.max(1) as usize;
+    let (cols, rows) = ((w / side).max(1), (h / side).max(1));
+    let mut col_of = vec![0usize; w];
+    for c in 0..cols {
+        col_of[part(c, cols, w)].fill(c);
+    }
+    let upper = (f64::from(p.upper_share) * h as f64).round() as usize;
+    let mut level = Vec::with_capacity(cols * rows);
+    let mut gap = Vec::with_capacity(cols * rows);
+    let mut row_weight = Vec::with_capacity(rows);
+    let mut hist = vec![[0u32; 256]; cols];
+    for r in 0..rows {
+        let ys = part(r, rows, h);
+        let centre = (ys.start + ys.end) / 2;
+        row_weight.push(f64::from(if centre < upper {
+            p.upper_weight
+        } else {
+            p.lower_weight
+        }));
+        hist.iter_mut().for_each(|hh| hh.fill(0));
+        for y in ys.clone() {
+            for (&v, &c) in px[y * w..(y + 1) * w].iter().zip(&col_of) {
+                hist[c][usize::from(v)] += 1;
+            }
+        }
+        for (c, hh) in hist.iter().enumerate() {
+            let n = (ys.len() * part(c, cols, w).len()) as u64;
+            let rank = |q: u64| (q * (n - 1)) / 100;
+            let (p10, p50) = (quantile(hh, rank(10)), quantile(hh, rank(50)));
+            level.push(p50);
+            gap.push(p50 - p10);
+        }
+    }
+    Blocks8 {
+        cols,
+        rows,
+        level,
+        gap,
+        row_weight,
+    }
+}
+
+/// The level at (0-based) `rank` of a histogram's sorted samples.
+fn quantile(hist: &[u32; 256], rank: u64) -> u8 {
+    let mut seen = 0u64;
+    for (v, &c) in hist.iter().enumerate() {
+        seen += u64::from(c);
+        if seen > rank {
+            return v as u8;
+        }
+    }
+    255
+}
+
+/// The median of `values` (the mean of the two middle ones for an even count; `values` is
+/// reordered); `values` is not empty.
+fn median_u8(values: &mut [u8]) -> f32 {
+    let n = values.len();
+    let (lower, &mut mid, _) = values.select_nth_unstable(n / 2);
+    if n % 2 == 1 {
+        f32::from(mid)
+    } else {
+        let below = lower.iter().copied().max().unwrap_or(mid);
+        (f32::from(below) + f32::from(mid)) * 0.5
+    }
+}
+
+/// A camera's frames judged in time order (module docs): colour frames, and gray ones under
+/// a single-frame [`GrayRule`], as [`classify`] judges them; gray frames under
+/// [`GrayRule::Stream`] against the stream's recent frames.
+///
+/// # Example
+/// ```
+/// use reefmap::enhance::{SedimentParams, SedimentStream};
+/// let sand = |level: u8| {
+///     image::DynamicImage::ImageLuma8(image::GrayImage::from_fn(80, 80, |x, y| {
+///         image::Luma([level + ((x * 7 + y * 13) % 20) as u8])
+///     }))
+/// };
+/// let mut stream = SedimentStream::new(SedimentParams::default());
+/// assert!(stream.classify(&sand(100), 0).sediment); // nothing to compare with yet
+/// assert!(!stream.classify(&sand(100), 33_000_000).sediment);
+/// ```
+#[derive(Debug, Clone)]
+pub struct SedimentStream {
+    params: SedimentParams,
+    /// Earlier gray frames' blocks and times, oldest first.
+    history: VecDeque<(i64, Blocks8)>,
+}
+
+impl SedimentStream {
+    pub fn new(params: SedimentParams) -> Self {
+        Self {
+            params,
+            history: VecDeque::new(),
+        }
+    }
+
+    /// Judge the stream's frame taken at `t_ns`. Judging a frame again, or an earlier one,
+    /// first forgets the frames from `t_ns` on, so a frame never counts in its own baseline.
+    pub fn classify(&mut self, img: &DynamicImage, t_ns: i64) -> SedimentVerdict {
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let p = &self.params;
+        if img.color().has_color() || p.gray != GrayRule::Stream || w == 0 || h == 0 {
+            return classify(img, p);
+        }
+        let gray;
+        let px = match img {
+            DynamicImage::ImageLuma8(g) => g.as_raw(),
+            other => {
+                gray = other.to_luma8();
+                gray.as_raw()
+            }
+        };
+        let blocks = block_stats(px, w, h, p);
+        let span = (p.gray_baseline_s.max(0.0) * 1e9) as i64;
+        self.history.retain(|(t, b)| {
+            *t < t_ns
+                && t_ns.saturating_sub(*t) <= span
+                && (b.cols, b.rows) == (blocks.cols, blocks.rows)
+        });
+        let verdict = if self.history.is_empty() {
+            SedimentVerdict {
+                weighted_fraction: None,
+                sediment: true,
+            }
+        } else {
+            let fraction = self.fraction(&blocks);
+            SedimentVerdict {
+                weighted_fraction: Some(fraction),
+                sediment: fraction >= p.gray_stream_threshold,
+            }
+        };
+        self.history.push_back((t_ns, blocks));
+        verdict
+    }
+
+    /// The weighted fraction of `now`'s blocks that brightened and lost texture against the
+    /// history's medians (the history is not empty and has `now`'s grid).
+    fn fraction(&self, now: &Blocks8) -> f64 {
+        let p = &self.params;
+        let mut levels = Vec::with_capacity(self.history.len());
+        let mut gaps = Vec::with_capacity(self.history.len());
+        let (mut hit, mut total) = (0.0, 0.0);
+        for r in 0..now.rows {
+            let weight = now.row_weight[r];
+            for c in 0..now.cols {
+                let k = r * now.cols + c;
+                levels.clear();
+                gaps.clear();
+                for (_, b) in &self.history {
+                    levels.push(b.level[k]);
+                    gaps.push(b.gap[k]);
+                }
+                let (m0, g0) = (median_u8(&mut levels), median_u8(&mut gaps));
+                let brighter = f32::from(now.level[k]) - m0 > p.gray_rise;
+                let smoother = f32::from(now.gap[k]) <= p.gray_gap_ratio * g0;
+                if brighter && smoother {
+                    hit += weight;
+                }
+                total += weight;
+            }
+        }
+        if total > 0.0 { hit / total } else { 0.0 }
     }
 }
 
@@ -1254,12 +1508,132 @@ mod tests {
         })
     }
 
+    fn fraction(v: &SedimentVerdict) -> f64 {
+        v.weighted_fraction.expect("a measured frame")
+    }
+
+    /// A gray seabed of speckle and ripples seen from `dx` pixels along, at level `base`.
+    fn sand(w: u32, h: u32, dx: u32, base: f32) -> GrayImage {
+        GrayImage::from_fn(w, h, |x, y| {
+            let u = x + dx;
+            // Speckle from a hash of the seabed position: the same sand wherever it is seen.
+            let hash = (u.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663)) % 97;
+            let ripple = 8.0 * (u as f32 * 0.21).sin();
+            image::Luma([(base + ripple + hash as f32 * 0.3 - 14.0).clamp(0.0, 255.0) as u8])
+        })
+    }
+
+    /// `img` under a soft plume of `level` centred at (`cx`, `cy`), opacity up to `alpha`.
+    fn plume(img: &GrayImage, cx: f32, cy: f32, level: f32, alpha: f32) -> GrayImage {
+        let mut out = img.clone();
+        for (x, y, px) in out.enumerate_pixels_mut() {
+            let d = ((x as f32 - cx) / 120.0).hypot((y as f32 - cy) / 80.0);
+            let a = (alpha * (1.5 * (1.0 - d)).clamp(0.0, 1.0)).min(alpha);
+            px.0[0] = (f32::from(px.0[0]) * (1.0 - a) + level * a).round() as u8;
+        }
+        out
+    }
+
+    #[test]
+    fn a_gray_plume_is_sediment_against_the_stream_and_the_moving_seabed_is_not() {
+        let mut stream = SedimentStream::new(SedimentParams::default());
+        let frame_ns = 33_333_333;
+        let gray = |g: GrayImage| DynamicImage::ImageLuma8(g);
+        // The first frame has nothing to compare with.
+        let first = stream.classify(&gray(sand(320, 240, 0, 110.0)), 0);
+        assert!(first.sediment && first.weighted_fraction.is_none());
+        // The seabed slides by, the lights slowly brighten: clean.
+        for k in 1..40 {
+            let v = stream.classify(
+                &gray(sand(320, 240, 3 * k, 110.0 + 0.2 * k as f32)),
+                k as i64 * frame_ns,
+            );
+            assert!(!v.sediment && fraction(&v) == 0.0, "frame {k}: {v:?}");
+        }
+        // A plume over the upper middle: brighter and smoother there.
+        let t = 40 * frame_ns;
+        let seabed = sand(320, 240, 120, 118.0);
+        let cloudy = plume(&seabed, 160.0, 80.0, 170.0, 0.7);
+        let v = stream.classify(&gray(cloudy.clone()), t);
+        assert!(v.sediment && fraction(&v) > 0.05, "{v:?}");
+        // Judging the frame again gives the same verdict (its first judgement is forgotten).
+        assert_eq!(stream.classify(&gray(cloudy), t), v);
+        // A brighter view that keeps its texture, or a darker one, is not sediment.
+        let mut lit = SedimentStream::new(SedimentParams::default());
+        let mut dark = SedimentStream::new(SedimentParams::default());
+        for k in 0..10 {
+            lit.classify(&gray(sand(320, 240, 3 * k, 100.0)), k as i64 * frame_ns);
+            dark.classify(&gray(sand(320, 240, 3 * k, 140.0)), k as i64 * frame_ns);
+        }
+        let brighter = lit.classify(&gray(sand(320, 240, 30, 130.0)), 10 * frame_ns);
+        assert!(!brighter.sediment, "{brighter:?}");
+        let rock = dark.classify(
+            &gray(plume(&sand(320, 240, 30, 140.0), 160.0, 80.0, 40.0, 0.8)),
+            10 * frame_ns,
+        );
+        assert!(!rock.sediment, "{rock:?}");
+        // Frames older than the baseline's span are forgotten: after a long gap there is
+        // nothing to compare with.
+        let later = stream.classify(&gray(seabed), t + 6_000_000_000);
+        assert!(later.sediment && later.weighted_fraction.is_none());
+        // Colour frames are judged as `classify` judges them.
+        let reef = DynamicImage::ImageRgb8(reef(160, 120, 1));
+        assert_eq!(
+            stream.classify(&reef, t + 7_000_000_000),
+            classify(&reef, &SedimentParams::default())
+        );
+    }
+
+    #[test]
+    fn block_statistics_equal_sorting_each_block() {
+        let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(12);
+        let p = SedimentParams::default();
+        for (w, h) in [(97usize, 61usize), (40, 40), (13, 7), (200, 90)] {
+            let px: Vec<u8> = (0..w * h).map(|_| rng.random_range(0..=255u8)).collect();
+            let b = block_stats(&px, w, h, &p);
+            let side = p.gray_block as usize;
+            assert_eq!((b.cols, b.rows), ((w / side).max(1), (h / side).max(1)));
+            let mut covered = 0;
+            for r in 0..b.rows {
+                for c in 0..b.cols {
+                    let (xs, ys) = (part(c, b.cols, w), part(r, b.rows, h));
+                    let mut v: Vec<u8> = ys
+                        .clone()
+                        .flat_map(|y| xs.clone().map(move |x| (x, y)))
+                        .map(|(x, y)| px[y * w + x])
+                        .collect();
+                    covered += v.len();
+                    v.sort_unstable();
+                    let at = |q: usize| v[q * (v.len() - 1) / 100];
+                    let k = r * b.cols + c;
+                    assert_eq!(
+                        (b.level[k], b.gap[k]),
+                        (at(50), at(50) - at(10)),
+                        "{w}x{h} {r} {c}"
+                    );
+                }
+            }
+            assert_eq!(covered, w * h);
+        }
+        for n in 1..12usize {
+            let mut v: Vec<u8> = (0..n).map(|_| rng.random_range(0..=255u8)).collect();
+            let mut sorted = v.clone();
+            sorted.sort_unstable();
+            let expected = if n % 2 == 1 {
+                f32::from(sorted[n / 2])
+            } else {
+                (f32::from(sorted[n / 2 - 1]) + f32::from(sorted[n / 2])) * 0.5
+            };
+            assert_eq!(median_u8(&mut v), expected, "{n}");
+        }
+    }
+
     #[test]
     fn a_brown_cloud_above_is_sediment_and_a_clean_reef_is_not() {
         let p = SedimentParams::default();
         let clean = reef(160, 120, 1);
         let v = classify(&DynamicImage::ImageRgb8(clean.clone()), &p);
-        assert!(!v.sediment && v.weighted_fraction < 0.01, "{v:?}");
+        assert!(!v.sediment && fraction(&v) < 0.01, "{v:?}");
         // A soft brown-grey cloud over the upper middle, blended over the reef.
         let mut cloudy = clean.clone();
         for (x, y, px) in cloudy.enumerate_pixels_mut() {
@@ -1269,11 +1643,11 @@ mod tests {
             px.0 = std::array::from_fn(|c| (f32::from(px.0[c]) * (1.0 - a) + brown[c] * a) as u8);
         }
         let v = classify(&DynamicImage::ImageRgb8(cloudy.clone()), &p);
-        assert!(v.sediment && v.weighted_fraction > 0.1, "{v:?}");
+        assert!(v.sediment && fraction(&v) > 0.1, "{v:?}");
         // The same cloud low in the frame weighs less.
         let flipped = image::imageops::flip_vertical(&cloudy);
         let low = classify(&DynamicImage::ImageRgb8(flipped), &p);
-        assert!(low.weighted_fraction < v.weighted_fraction, "{low:?} {v:?}");
+        assert!(fraction(&low) < fraction(&v), "{low:?} {v:?}");
         // iamf: the clean frame passes untouched, the cloudy one is filtered.
         let ip = IamfParams::default();
         let clean_img = DynamicImage::ImageRgb8(clean);
@@ -1295,10 +1669,10 @@ mod tests {
         let textured =
             GrayImage::from_fn(120, 90, |_, _| image::Luma([rng.random_range(60..200u8)]));
         let v = classify(&DynamicImage::ImageLuma8(textured.clone()), &p);
-        assert!(!v.sediment && v.weighted_fraction < 0.01, "{v:?}");
+        assert!(!v.sediment && fraction(&v) < 0.01, "{v:?}");
         let haze = GrayImage::from_fn(120, 90, |x, _| image::Luma([(120 + x % 3) as u8]));
         let v = classify(&DynamicImage::ImageLuma8(haze), &p);
-        assert!(v.sediment && v.weighted_fraction > 0.99, "{v:?}");
+        assert!(v.sediment && fraction(&v) > 0.99, "{v:?}");
         let always = SedimentParams {
             gray: GrayRule::AlwaysFilter,
             ..p
@@ -1311,8 +1685,10 @@ mod tests {
         };
         let out = iamf(&img, &textured_only);
         assert_eq!(out.as_bytes(), img.as_bytes());
-        // The default filters every gray frame.
-        assert_eq!(SedimentParams::default().gray, GrayRule::AlwaysFilter);
+        // By default a gray frame judged alone has nothing to compare with: it is filtered.
+        assert_eq!(SedimentParams::default().gray, GrayRule::Stream);
+        let alone = classify(&img, &SedimentParams::default());
+        assert!(alone.sediment && alone.weighted_fraction.is_none());
         assert_eq!(
             iamf(&img, &IamfParams::default()),
             improved_adaptive_median(&img, &IamfParams::default())
@@ -1339,7 +1715,7 @@ mod tests {
                 &SedimentParams::default()
             )
             .weighted_fraction,
-            0.0
+            Some(0.0)
         );
     }
 

@@ -13,7 +13,7 @@ use nalgebra::Isometry3;
 
 use super::Observer;
 use super::map::{Fusion, MAP_MAX_SIGMA_Z_M, MAP_STEP_PX, Rays};
-use crate::enhance::{EnhanceParams, Method};
+use crate::enhance::{EnhanceParams, Method, StreamEnhancer};
 use crate::error::bad_input;
 use crate::io::euroc::SyncedFrame;
 use crate::map::Octree;
@@ -126,7 +126,11 @@ pub(super) fn load(
     pool: &rayon::ThreadPool,
     image_tx: &SyncSender<Loaded>,
 ) -> f64 {
-    let params = EnhanceParams::default();
+    // One stream a camera: `iamf` judges a gray frame against its camera's earlier ones.
+    let mut streams: Vec<StreamEnhancer> = cameras
+        .iter()
+        .map(|_| StreamEnhancer::new(method, EnhanceParams::default()))
+        .collect();
     let mut enhance_ms = 0.0;
     for f in frames {
         let loaded = f
@@ -136,10 +140,11 @@ pub(super) fn load(
                 let t = Instant::now();
                 let images = cameras
                     .iter()
-                    .map(|&i| match method {
+                    .zip(&mut streams)
+                    .map(|(&i, stream)| match method {
                         Method::None => Ok(frame.images[i].to_luma8()),
-                        m => pool
-                            .install(|| crate::enhance::enhance(&frame.images[i], m, &params))
+                        _ => pool
+                            .install(|| stream.enhance(&frame.images[i], f.t_ns))
                             .map(|e| e.to_luma8()),
                     })
                     .collect::<Result<Vec<GrayImage>, _>>()?;
