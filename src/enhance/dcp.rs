@@ -20,7 +20,10 @@
 //!
 //! The minimum filters are separable (a square's minimum is the minimum of its rows' minima;
 //! van Herk / Gil-Werman along the rows); the box filters are running sums (O(1) per pixel),
-//! in `f64`; the planes are `f32`.
+//! in `f64`; the planes are `f32`. A gray image's dark channel is filtered on its 8-bit levels
+//! (the minimum commutes with the scale), its raw transmission and guide are read from
+//! 256-entry tables, and the fast guided filter's output is made a row at a time as the
+//! recovery needs it: the same arithmetic as the colour path's planes, without them.
 
 use image::{DynamicImage, GrayImage, RgbImage};
 use rayon::prelude::*;
@@ -58,57 +61,78 @@ impl Default for DcpParams {
     }
 }
 
+/// A sample the minimum filters run on: `f32` planes and 8-bit levels.
+pub trait MinSample: Copy + Send + Sync {
+    /// Larger than or equal to every sample (the padding).
+    const TOP: Self;
+    fn min2(self, other: Self) -> Self;
+}
+
+impl MinSample for f32 {
+    const TOP: Self = f32::INFINITY;
+    #[inline(always)]
+    fn min2(self, other: Self) -> Self {
+        self.min(other)
+    }
+}
+
+impl MinSample for u8 {
+    const TOP: Self = u8::MAX;
+    #[inline(always)]
+    fn min2(self, other: Self) -> Self {
+        self.min(other)
+    }
+}
+
 /// The minimum over `[i - r, i + r]` of `line` (clipped at the ends) for every `i`, by van
-/// Herk / Gil-Werman: three comparisons per value whatever `r`. The line, padded with `+inf`
-/// by `r` on either side, is cut into blocks of `k = 2r + 1`; within each block a running
-/// minimum from the left (`g`) and from the right (`h`); the window starting at padded index
-/// `j` spans at most two blocks, and its minimum is `min(h[j], g[j + k - 1])`.
-fn min_1d(line: &[f32], r: usize, g: &mut Vec<f32>, h: &mut Vec<f32>, out: &mut [f32]) {
+/// Herk / Gil-Werman: three comparisons per value whatever `r`. The line, padded with the
+/// largest sample by `r` on either side, is cut into blocks of `k = 2r + 1`; within each block
+/// a running minimum from the left (`g`) and from the right (`h`); the window starting at
+/// padded index `j` spans at most two blocks, and its minimum is `min(h[j], g[j + k - 1])`.
+fn min_1d<T: MinSample>(line: &[T], r: usize, g: &mut Vec<T>, h: &mut Vec<T>, out: &mut [T]) {
     let n = line.len();
     let k = 2 * r + 1;
     let len = (n + 2 * r).div_ceil(k) * k;
-    let at = |j: usize| {
-        if j >= r && j - r < n {
-            line[j - r]
-        } else {
-            f32::INFINITY
-        }
-    };
-    g.clear();
+    // The padded line in `h`, read as `g` is written; `h` then overwritten in place (each
+    // block's right-to-left minimum only reads its own block's values at or after it).
     h.clear();
-    g.resize(len, f32::INFINITY);
-    h.resize(len, f32::INFINITY);
-    for b in (0..len).step_by(k) {
-        g[b] = at(b);
-        for j in b + 1..b + k {
-            g[j] = g[j - 1].min(at(j));
+    h.resize(len, T::TOP);
+    h[r..r + n].copy_from_slice(line);
+    g.clear();
+    g.resize(len, T::TOP);
+    for (gb, hb) in g.chunks_exact_mut(k).zip(h.chunks_exact_mut(k)) {
+        let mut m = T::TOP;
+        for (gv, &v) in gb.iter_mut().zip(hb.iter()) {
+            m = m.min2(v);
+            *gv = m;
         }
-        h[b + k - 1] = at(b + k - 1);
-        for j in (b..b + k - 1).rev() {
-            h[j] = h[j + 1].min(at(j));
+        let mut m = T::TOP;
+        for hv in hb.iter_mut().rev() {
+            m = m.min2(*hv);
+            *hv = m;
         }
     }
     for (i, o) in out.iter_mut().enumerate() {
-        *o = h[i].min(g[i + k - 1]);
+        *o = h[i].min2(g[i + k - 1]);
     }
 }
 
 /// The minimum over the `(2r + 1)²` square around each pixel (clipped at the borders):
 /// rows, then columns (a square's minimum is the minimum of its rows' minima).
-pub fn min_filter(px: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
-    let mut rows = vec![0.0; w * h];
+pub fn min_filter<T: MinSample>(px: &[T], w: usize, h: usize, r: usize) -> Vec<T> {
+    let mut rows = vec![T::TOP; w * h];
     rows.par_chunks_mut(w.max(1)).enumerate().for_each_init(
         || (Vec::new(), Vec::new()),
         |(g, hh), (y, out)| min_1d(&px[y * w..(y + 1) * w], r, g, hh, out),
     );
     // Columns: each output row the element-wise minimum of its window's rows (vectorised).
-    let mut out = vec![0.0; w * h];
+    let mut out = vec![T::TOP; w * h];
     out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, o)| {
         let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
         o.copy_from_slice(&rows[a * w..(a + 1) * w]);
         for yy in a + 1..=b {
             for (v, &u) in o.iter_mut().zip(&rows[yy * w..(yy + 1) * w]) {
-                *v = v.min(u);
+                *v = v.min2(u);
             }
         }
     });
@@ -187,9 +211,15 @@ fn guided_coefficients(
     (mean(&a), mean(&b))
 }
 
-/// The mean of each `s x s` block of a plane (the last blocks of a row or column cut by the
-/// border), as `f64`: the plane at `1 / s` of its size (rounded up).
-fn block_means(px: &[f32], w: usize, h: usize, s: usize) -> (Vec<f64>, usize, usize) {
+/// The mean of each `s x s` block of a `w x h` plane whose sample `k` is `at(k)` (the last
+/// blocks of a row or column cut by the border), as `f64`, summed in row order: the plane at
+/// `1 / s` of its size (rounded up).
+fn block_means(
+    at: impl Fn(usize) -> f32 + Sync,
+    w: usize,
+    h: usize,
+    s: usize,
+) -> (Vec<f64>, usize, usize) {
     let (sw, sh) = (w.div_ceil(s), h.div_ceil(s));
     let mut out = vec![0.0; sw * sh];
     out.par_chunks_mut(sw).enumerate().for_each(|(by, row)| {
@@ -198,9 +228,8 @@ fn block_means(px: &[f32], w: usize, h: usize, s: usize) -> (Vec<f64>, usize, us
         for y in ys {
             for (bx, o) in row.iter_mut().enumerate() {
                 let xs = bx * s..((bx + 1) * s).min(w);
-                *o += px[y * w + xs.start..y * w + xs.end]
-                    .iter()
-                    .map(|&v| f64::from(v))
+                *o += (y * w + xs.start..y * w + xs.end)
+                    .map(|k| f64::from(at(k)))
                     .sum::<f64>();
             }
         }
@@ -212,10 +241,92 @@ fn block_means(px: &[f32], w: usize, h: usize, s: usize) -> (Vec<f64>, usize, us
     (out, sw, sh)
 }
 
-/// He & Sun's fast guided filter ("Fast Guided Filter", arXiv:1505.00996, 2015): the linear
-/// coefficients computed on the guide and input subsampled by `s` (block means, window radius
-/// `r / s`), their box means bilinearly upsampled (block centres at `(i + 0.5) s`, clamped at
-/// the border), and `q = mean_a I + mean_b` at full resolution. `s = 1` is the guided filter.
+/// He & Sun's fast guided filter ("Fast Guided Filter", arXiv:1505.00996, 2015), row by row:
+/// the linear coefficients computed on the guide and input subsampled by `s` (block means,
+/// window radius `r / s`), their box means bilinearly upsampled (block centres at
+/// `(i + 0.5) s`, clamped at the border), and `q = mean_a I + mean_b` at full resolution.
+/// The upsampling is separable: each block row's coefficients are widened to full width once
+/// (the same products and sums, in the same order, as interpolating each output pixel from
+/// its four block centres), and each output row blends two of those rows.
+struct FastGuided {
+    w: usize,
+    sh: usize,
+    s: usize,
+    /// Each block row's `mean_a` and `mean_b` at full width (`sh x w`).
+    wide_a: Vec<f32>,
+    wide_b: Vec<f32>,
+}
+
+impl FastGuided {
+    /// The filter of the `w x h` input `p` with the guide `guide` (samples by index).
+    fn new(
+        guide: impl Fn(usize) -> f32 + Sync,
+        p: impl Fn(usize) -> f32 + Sync,
+        (w, h): (usize, usize),
+        r: usize,
+        eps: f64,
+        s: usize,
+    ) -> Self {
+        let s = s.max(1);
+        let (gi, sw, sh) = block_means(guide, w, h, s);
+        let (pi, _, _) = block_means(p, w, h, s);
+        let (ma, mb) = guided_coefficients(&gi, &pi, sw, sh, (r / s).max(1).min(r), eps);
+        let columns: Vec<(usize, usize, f32)> = (0..w).map(|x| Self::around(x, sw, s)).collect();
+        let widen = |m: &[f64]| -> Vec<f32> {
+            let m: Vec<f32> = m.iter().map(|&v| v as f32).collect();
+            let mut out = vec![0.0_f32; w * sh];
+            out.par_chunks_mut(w.max(1))
+                .enumerate()
+                .for_each(|(by, row)| {
+                    let src = &m[by * sw..(by + 1) * sw];
+                    for (o, &(x0, x1, wx)) in row.iter_mut().zip(&columns) {
+                        *o = src[x0] * (1.0 - wx) + src[x1] * wx;
+                    }
+                });
+            out
+        };
+        Self {
+            w,
+            sh,
+            s,
+            wide_a: widen(&ma),
+            wide_b: widen(&mb),
+        }
+    }
+
+    /// The two block rows or columns (of `n`) around pixel `pos` and the second one's weight.
+    fn around(pos: usize, n: usize, s: usize) -> (usize, usize, f32) {
+        let f = (pos as f32 + 0.5) / s as f32 - 0.5;
+        if f <= 0.0 {
+            return (0, 0, 0.0);
+        }
+        let lo = (f.floor() as usize).min(n - 1);
+        let hi = (lo + 1).min(n - 1);
+        (lo, hi, f - lo as f32)
+    }
+
+    /// Row `y` of the output into `out`, `guide` the guide's row (both `w` long).
+    fn row(&self, y: usize, guide: &[f32], out: &mut [f32]) {
+        let w = self.w;
+        let (y0, y1, wy) = Self::around(y, self.sh, self.s);
+        let (a0, a1) = (
+            &self.wide_a[y0 * w..(y0 + 1) * w],
+            &self.wide_a[y1 * w..(y1 + 1) * w],
+        );
+        let (b0, b1) = (
+            &self.wide_b[y0 * w..(y0 + 1) * w],
+            &self.wide_b[y1 * w..(y1 + 1) * w],
+        );
+        let (out, guide) = (&mut out[..w], &guide[..w]);
+        for x in 0..w {
+            let a = a0[x] * (1.0 - wy) + a1[x] * wy;
+            let b = b0[x] * (1.0 - wy) + b1[x] * wy;
+            out[x] = a * guide[x] + b;
+        }
+    }
+}
+
+/// [`FastGuided`] on planes: the filtered plane. `s = 1` is the guided filter.
 pub fn fast_guided_filter(
     guide: &[f32],
     p: &[f32],
@@ -225,37 +336,10 @@ pub fn fast_guided_filter(
     eps: f64,
     s: usize,
 ) -> Vec<f32> {
-    let s = s.max(1);
-    let (gi, sw, sh) = block_means(guide, w, h, s);
-    let (pi, _, _) = block_means(p, w, h, s);
-    let (ma, mb) = guided_coefficients(&gi, &pi, sw, sh, (r / s).max(1).min(r), eps);
-    let (ma, mb): (Vec<f32>, Vec<f32>) = (
-        ma.iter().map(|&v| v as f32).collect(),
-        mb.iter().map(|&v| v as f32).collect(),
-    );
-    // Per column: the two block columns around it and the second one's weight.
-    let around = |pos: usize, n: usize| -> (usize, usize, f32) {
-        let f = (pos as f32 + 0.5) / s as f32 - 0.5;
-        if f <= 0.0 {
-            return (0, 0, 0.0);
-        }
-        let lo = (f.floor() as usize).min(n - 1);
-        let hi = (lo + 1).min(n - 1);
-        (lo, hi, f - lo as f32)
-    };
-    let columns: Vec<(usize, usize, f32)> = (0..w).map(|x| around(x, sw)).collect();
+    let filter = FastGuided::new(|k| guide[k], |k| p[k], (w, h), r, eps, s);
     let mut q = vec![0.0_f32; w * h];
     q.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
-        let (y0, y1, wy) = around(y, sh);
-        for (x, o) in row.iter_mut().enumerate() {
-            let (x0, x1, wx) = columns[x];
-            let lerp = |m: &[f32]| {
-                let top = m[y0 * sw + x0] * (1.0 - wx) + m[y0 * sw + x1] * wx;
-                let bottom = m[y1 * sw + x0] * (1.0 - wx) + m[y1 * sw + x1] * wx;
-                top * (1.0 - wy) + bottom * wy
-            };
-            *o = lerp(&ma) * guide[y * w + x] + lerp(&mb);
-        }
+        filter.row(y, &guide[y * w..(y + 1) * w], row);
     });
     q
 }
@@ -266,11 +350,19 @@ pub fn fast_guided_filter(
 /// selection algorithm). The dark channel of an 8-bit image holds levels over 255, so the
 /// value of rank `count` comes from a 256-bin histogram of the levels.
 fn brightest_pixels(dark: &[f32], count: usize) -> Vec<usize> {
-    let count = count.clamp(1, dark.len().max(1));
-    let level = |d: f32| usize::from(super::round_to_level(d * 255.0));
+    let levels: Vec<u8> = dark
+        .iter()
+        .map(|&d| super::round_to_level(d * 255.0))
+        .collect();
+    brightest_levels(&levels, count)
+}
+
+/// [`brightest_pixels`] of a dark channel given as its levels.
+fn brightest_levels(levels: &[u8], count: usize) -> Vec<usize> {
+    let count = count.clamp(1, levels.len().max(1));
     let mut hist = [0usize; 256];
-    for &d in dark {
-        hist[level(d)] += 1;
+    for &l in levels {
+        hist[usize::from(l)] += 1;
     }
     // The level of rank `count` from the top, and how many lie above it.
     let (mut threshold, mut above) = (0, 0);
@@ -282,9 +374,9 @@ fn brightest_pixels(dark: &[f32], count: usize) -> Vec<usize> {
         above += hist[l];
     }
     let mut ties = count - above;
-    (0..dark.len())
+    (0..levels.len())
         .filter(|&k| {
-            let l = level(dark[k]);
+            let l = usize::from(levels[k]);
             if l > threshold {
                 true
             } else if l == threshold && ties > 0 {
@@ -354,25 +446,40 @@ pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> Dynam
     // Each pixel's minimum over the used channels, each divided by `scale` (levels / 255).
     let pixel_min = |scale: [f32; 3]| -> Vec<f32> {
         let inv = scale.map(|s| 1.0 / (255.0 * s));
-        bytes
-            .par_chunks_exact(nc)
-            .map(|px| {
-                used.iter()
-                    .map(|&c| f32::from(px[c]) * inv[c])
-                    .fold(f32::INFINITY, f32::min)
-            })
-            .collect()
+        let mut out = vec![0.0_f32; w * h];
+        out.par_chunks_mut(w)
+            .zip(bytes.par_chunks(w * nc))
+            .for_each(|(o, row)| {
+                for (o, px) in o.iter_mut().zip(row.chunks_exact(nc)) {
+                    *o = used
+                        .iter()
+                        .map(|&c| f32::from(px[c]) * inv[c])
+                        .fold(f32::INFINITY, f32::min);
+                }
+            });
+        out
     };
-    let dark = min_filter(&pixel_min([1.0; 3]), w, h, r);
+    // A gray image's dark channel is taken on its 8-bit levels: a minimum commutes with the
+    // scale 1 / 255, and the levels are what `brightest_pixels` would round the scaled plane
+    // back to (`gray_levels_round_trip`). The planes below are then read from 256-entry tables
+    // of the colour path's arithmetic, so both give the same bytes.
+    let count = ((params.bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
+    let (gray_dark, candidates) = if nc == 1 {
+        let levels = min_filter(&bytes, w, h, r);
+        let candidates = brightest_levels(&levels, count);
+        (Some(levels), candidates)
+    } else {
+        let plane = min_filter(&pixel_min([1.0; 3]), w, h, r);
+        (None, brightest_pixels(&plane, count))
+    };
     // The veiling light: among the dark channel's brightest `bright_fraction`, the brightest
     // in the used channels (the first in row order among equals).
-    let count = ((params.bright_fraction * (w * h) as f64).ceil() as usize).clamp(1, w * h);
     let sum = |k: usize| {
         used.iter()
             .map(|&c| u32::from(bytes[k * nc + c]))
             .sum::<u32>()
     };
-    let brightest = brightest_pixels(&dark, count)
+    let brightest = candidates
         .into_iter()
         .max_by_key(|&k| (sum(k), std::cmp::Reverse(k)))
         .unwrap_or(0);
@@ -382,52 +489,89 @@ pub fn dehaze(img: &DynamicImage, params: &DcpParams, underwater: bool) -> Dynam
     let omega = params.omega as f32;
     // The dark channel of I / A: with one channel it is the dark channel over A (the minimum
     // commutes with a positive scale), else the minima again over the scaled channels.
-    let normalised_dark = if used.len() == 1 {
-        let inv = 1.0 / veil[used[0]];
-        dark.iter().map(|d| d * inv).collect()
-    } else {
-        min_filter(&pixel_min(veil), w, h, r)
+    // The raw transmission `1 - omega * dark(I / A)`: a gray image's from a table of its
+    // dark levels, a colour image's as a plane.
+    let (scale, inv0) = (1.0 / 255.0_f32, 1.0 / veil[used[0]]);
+    let t_table: [f32; 256] = std::array::from_fn(|v| 1.0 - omega * ((v as f32 * scale) * inv0));
+    let raw_t: Vec<f32> = match &gray_dark {
+        Some(_) => Vec::new(),
+        // The colour dark channel of I / A: the minima again over the scaled channels.
+        None => min_filter(&pixel_min(veil), w, h, r)
+            .iter()
+            .map(|d| 1.0 - omega * d)
+            .collect(),
     };
-    let raw_t: Vec<f32> = normalised_dark.iter().map(|d| 1.0 - omega * d).collect();
-    let t = if params.guided_radius > 0 {
-        let guide: Vec<f32> = bytes
-            .par_chunks_exact(nc)
-            .map(|px| {
-                if colour {
-                    (0.299 * f32::from(px[0]) + 0.587 * f32::from(px[1]) + 0.114 * f32::from(px[2]))
-                        / 255.0
-                } else {
-                    f32::from(px[0]) / 255.0
-                }
-            })
-            .collect();
-        fast_guided_filter(
-            &guide,
-            &raw_t,
-            w,
-            h,
+    let raw_at = |k: usize| match &gray_dark {
+        Some(levels) => t_table[usize::from(levels[k])],
+        None => raw_t[k],
+    };
+    // The guide: the gray level in [0, 1] (a colour image's luma).
+    let guide_of = |src: &[u8], out: &mut [f32]| {
+        if colour {
+            for (o, px) in out.iter_mut().zip(src.chunks_exact(3)) {
+                *o = (0.299 * f32::from(px[0])
+                    + 0.587 * f32::from(px[1])
+                    + 0.114 * f32::from(px[2]))
+                    / 255.0;
+            }
+        } else {
+            for (o, &v) in out.iter_mut().zip(src) {
+                *o = f32::from(v) / 255.0;
+            }
+        }
+    };
+    let filter = (params.guided_radius > 0).then(|| {
+        let (r, eps, s) = (
             params.guided_radius as usize,
             params.guided_eps,
             params.guided_subsample as usize,
-        )
-    } else {
-        raw_t
-    };
-    // J = (I - A) / max(t, t0) + A, per sample.
+        );
+        if colour {
+            let mut luma = vec![0.0_f32; w * h];
+            luma.par_chunks_mut(w)
+                .zip(bytes.par_chunks(3 * w))
+                .for_each(|(o, src)| guide_of(src, o));
+            FastGuided::new(|k| luma[k], |k| raw_t[k], (w, h), r, eps, s)
+        } else {
+            let g_table: [f32; 256] = std::array::from_fn(|v| v as f32 / 255.0);
+            FastGuided::new(
+                |k| g_table[usize::from(bytes[k])],
+                raw_at,
+                (w, h),
+                r,
+                eps,
+                s,
+            )
+        }
+    });
+    // J = (I - A) / max(t, t0) + A, per sample, a row of `t` at a time.
     let t0 = params.t0 as f32;
     let mut out = vec![0u8; w * h * nc];
     out.par_chunks_mut(w * nc)
         .zip(bytes.par_chunks(w * nc))
-        .zip(t.par_chunks(w))
-        .for_each(|((o, src), t)| {
-            for ((op, sp), &tk) in o.chunks_exact_mut(nc).zip(src.chunks_exact(nc)).zip(t) {
-                let inv = 1.0 / tk.max(t0);
-                for c in 0..nc {
-                    let a = veil[c] * 255.0;
-                    op[c] = super::round_to_level((f32::from(sp[c]) - a) * inv + a);
+        .enumerate()
+        .for_each_init(
+            || (vec![0.0_f32; w], vec![0.0_f32; w]),
+            |(t, guide), (y, (o, src))| {
+                match &filter {
+                    Some(f) => {
+                        guide_of(src, guide);
+                        f.row(y, guide, t);
+                    }
+                    None => t
+                        .iter_mut()
+                        .enumerate()
+                        .for_each(|(x, v)| *v = raw_at(y * w + x)),
                 }
-            }
-        });
+                for ((op, sp), &tk) in o.chunks_exact_mut(nc).zip(src.chunks_exact(nc)).zip(&*t) {
+                    let inv = 1.0 / tk.max(t0);
+                    for c in 0..nc {
+                        let a = veil[c] * 255.0;
+                        op[c] = super::round_to_level((f32::from(sp[c]) - a) * inv + a);
+                    }
+                }
+            },
+        );
     if colour {
         RgbImage::from_raw(w as u32, h as u32, out).map_or_else(|| img.clone(), Into::into)
     } else {
@@ -526,6 +670,24 @@ mod tests {
     /// The histogram's selection equals a sort's: the `count` largest, ties at the boundary
     /// in row order.
     #[test]
+    fn gray_levels_round_trip() {
+        // The gray path's dark channel on levels equals the scaled plane's, rounded back.
+        let inv = 1.0 / (255.0 * 1.0_f32);
+        for v in 0..=255u8 {
+            assert_eq!(super::super::round_to_level(f32::from(v) * inv * 255.0), v);
+        }
+        let px: Vec<u8> = (0..57 * 31)
+            .map(|k| ((k * 37 + k / 7) % 256) as u8)
+            .collect();
+        let scaled: Vec<f32> = px.iter().map(|&v| f32::from(v) * inv).collect();
+        let (levels, plane) = (min_filter(&px, 57, 31, 7), min_filter(&scaled, 57, 31, 7));
+        for (&l, &p) in levels.iter().zip(&plane) {
+            assert_eq!(f32::from(l) * inv, p);
+        }
+        assert_eq!(brightest_levels(&levels, 40), brightest_pixels(&plane, 40));
+    }
+
+    #[test]
     fn brightest_pixels_are_the_sorted_top() {
         let dark: Vec<f32> = (0..5000)
             .map(|k| ((k * 2_654_435_761_usize) % 256) as f32 * (1.0 / 255.0))
@@ -544,6 +706,40 @@ mod tests {
     /// (0.2, 0.6, 0.8) (blue-green water). The scene has dark pixels in every patch, borders
     /// included (so the prior holds), and a patch of open water (the veil alone). The recovery finds the veil and undoes the
     /// haze to within a few levels on the scene.
+    #[test]
+    fn a_gray_image_dehazes_as_its_colour_copy() {
+        // The gray path (dark levels, tables, rows) against the colour path on the same image
+        // with three equal channels: the same dark channel and veil, and a transmission and
+        // guide that differ only by rounding.
+        let gray = crate::enhance::clahe::tests::test_image(97, 73);
+        let rgb = RgbImage::from_fn(97, 73, |x, y| {
+            let v = gray.get_pixel(x, y).0[0];
+            image::Rgb([v, v, v])
+        });
+        for params in [
+            DcpParams::default(),
+            DcpParams {
+                guided_radius: 0,
+                ..DcpParams::default()
+            },
+            DcpParams {
+                guided_subsample: 1,
+                guided_radius: 8,
+                ..DcpParams::default()
+            },
+        ] {
+            let a = dehaze(&DynamicImage::ImageLuma8(gray.clone()), &params, false).to_luma8();
+            let b = dehaze(&DynamicImage::ImageRgb8(rgb.clone()), &params, false).to_rgb8();
+            let mut worst = 0;
+            for (p, q) in a.pixels().zip(b.pixels()) {
+                assert!(q.0[0] == q.0[1] && q.0[1] == q.0[2]);
+                worst = worst.max(p.0[0].abs_diff(q.0[0]));
+            }
+            // (The colour path scales by 1 / (255 A), the gray one by 1 / 255 then 1 / A.)
+            assert!(worst <= 1, "{params:?}: {worst} levels apart");
+        }
+    }
+
     #[test]
     fn dcp_undoes_a_known_haze() {
         // Sides of 4k + 1, so the border rows and columns hold dark pixels too.
