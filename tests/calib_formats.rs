@@ -1,5 +1,6 @@
-//! Calibration formats: EuRoC's rig as a Kalibr camchain-imucam and as OpenCV's FileStorage
-//! files (written by OpenCV itself) imports to the numbers of its `sensor.yaml` files, reefmap's
+//! Calibration formats: EuRoC's rig as a Kalibr camchain-imucam, as OpenCV's FileStorage
+//! files (written by OpenCV itself) and its cam0 as a ROS CameraInfo YAML imports to the
+//! numbers of its `sensor.yaml` files, reefmap's
 //! own calibration round-trips through Kalibr's files, and `reefmap process --calib` takes a
 //! Kalibr camchain as it takes reefmap's file.
 
@@ -141,6 +142,29 @@ fn euroc_as_opencv_files_imports_to_its_sensor_yaml_numbers() {
     std::fs::write(&bad, text.replace("image_width", "width")).unwrap();
     let e = Calibration::from_file(&bad).unwrap_err().to_string();
     assert!(e.contains("image_width"), "{e}");
+}
+
+/// A ROS CameraInfo YAML (as `camera_calibration` saves one camera; `make_ros.py`) imports to
+/// the camera's `sensor.yaml` numbers; a model reefmap does not have is refused by name.
+#[test]
+fn euroc_cam0_as_a_ros_camera_info_imports_to_its_sensor_yaml_numbers() {
+    let e0 = euroc_camera(0);
+    let ros = Calibration::from_file(&data("euroc-ros-cam0.yaml")).unwrap();
+    assert_eq!(ros.cameras.len(), 1);
+    assert!(ros.imu.is_none());
+    let (a, b) = (&ros.cameras[0].camera, &e0.camera);
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    assert_eq!((a.fx, a.fy, a.cx, a.cy), (b.fx, b.fy, b.cx, b.cy));
+    assert_eq!(a.dist, b.dist);
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("fisheye.yaml");
+    let text = std::fs::read_to_string(data("euroc-ros-cam0.yaml")).unwrap();
+    std::fs::write(&bad, text.replace("plumb_bob", "equidistant")).unwrap();
+    let e = Calibration::from_file(&bad).unwrap_err().to_string();
+    assert!(
+        e.contains("distortion_model") && e.contains("equidistant"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -10,6 +10,15 @@
 //!   second's as `M2` / `K2` and `D2`, and `R`, `T` with `x2 = R x1 + T` (the first camera's
 //!   coordinates into the second's); `image_width` and `image_height` (both cameras).
 //!
+//! - One camera as ROS's `camera_calibration_parsers` write a `sensor_msgs/CameraInfo` YAML
+//!   (what `camera_calibration` saves): the same `image_width`, `image_height`,
+//!   `camera_matrix` and `distortion_coefficients` as plain `{rows, cols, data}` mappings, with
+//!   `distortion_model` `plumb_bob` (or `rational_polynomial` with its extra terms zero); other
+//!   models (`equidistant`, ...) are refused with the model named. `rectification_matrix` and
+//!   `projection_matrix` describe the rectified output ROS's stereo pipeline would make and are
+//!   not read (reefmap rectifies itself); a ROS stereo calibration is two such files, whose
+//!   relative pose is not imported.
+//!
 //! The body frame is the first camera's; there is no IMU entry; the medium is not in the file
 //! and is taken as air, as for EuRoC's files.
 
@@ -154,6 +163,16 @@ pub fn parse_opencv_calibration(text: &str) -> Result<Calibration, EurocYamlErro
             found: describe(&value),
         });
     };
+    // ROS CameraInfo: the model the coefficients belong to.
+    if let Some(model) = map.get("distortion_model")
+        && !matches!(model.as_str(), Some("plumb_bob" | "rational_polynomial"))
+    {
+        return Err(EurocYamlError::Unsupported {
+            key: "distortion_model",
+            value: describe(model),
+            supported: "plumb_bob, rational_polynomial (extra terms zero)",
+        });
+    }
     let first_camera = camera(
         &map,
         "cam0",
