@@ -56,7 +56,8 @@
 //! 103 (clear, 20 s) and 104 (turbid, 10 s) without sediment at the rig's 30 fps, every camera:
 //! on a grid of rises 8-16 levels and gap ratios 0.6-0.9, (12, 0.6) was the one whose
 //! sediment frames' smallest fraction stood furthest above the clean frames' largest
-//! (0.046 against 0.039: all 3000 frames right), and the threshold is their geometric mean.
+//! (0.046 against 0.039: all 3000 frames right), and the threshold, 0.042, lies between them
+//! (near their geometric mean, 0.0426; on a 640x480 frame the fractions step by 1/152).
 //! The dives scored in the report use other seeds.
 //!
 //! The single-frame rules are kept as options: [`GrayRule::Texture`] calls a pixel
@@ -195,7 +196,7 @@ impl Default for SedimentParams {
     }
 }
 
-/// [`SedimentParams::gray_stream_threshold`]'s default (module docs: the geometric mean of
+/// [`SedimentParams::gray_stream_threshold`]'s default (module docs: near the geometric mean of
 /// the training dives' smallest sediment fraction, 0.046, and largest clean one, 0.039).
 const GRAY_STREAM_THRESHOLD: f64 = 0.042;
 
