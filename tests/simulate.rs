@@ -640,6 +640,9 @@ fn bad_arguments_exit_2_with_one_line() {
         vec!["simulate", "--out", out, "--sediment", "x:1"],
         vec!["simulate", "--out", out, "--jolt", "25"],
         vec!["simulate", "--out", out, "--jolt", "-0.5"],
+        vec!["simulate", "--out", out, "--speed=-0.1"],
+        vec!["simulate", "--out", out, "--speed", "3"],
+        vec!["simulate", "--out", out, "--speed", "NaN"],
     ] {
         let o = reefmap(&args);
         assert_eq!(o.status.code(), Some(2), "{args:?}");

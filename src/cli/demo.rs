@@ -39,6 +39,7 @@ impl Args {
             blackout: Vec::new(),
             jolt: Vec::new(),
             spin_start: 0.0,
+            speed: crate::sim::motion::MotionParams::default().speed_m_s,
             sediment: Vec::new(),
             markers: None,
             imu_bias_scale: 1.0,

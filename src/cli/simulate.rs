@@ -47,6 +47,9 @@ pub struct Args {
     /// initialisation). 0: none.
     #[arg(long, default_value_t = 0.0)]
     pub spin_start: f64,
+    /// The diver's forward speed along the transect (m/s; 0: hovering over one spot).
+    #[arg(long, value_name = "M/S", default_value_t = crate::sim::motion::MotionParams::default().speed_m_s)]
+    pub speed: f64,
     /// A near-bottom sediment plume from START for LEN seconds (from the dive start;
     /// repeatable): a soft-edged brown-grey cloud of silt rises from the seabed, grows and
     /// drifts across part of the view, the reef partly visible through it; sim.json lists the
@@ -95,6 +98,7 @@ impl Args {
             jolts: self.jolt.clone(),
             motion: crate::sim::motion::MotionParams {
                 spin_start_s: self.spin_start,
+                speed_m_s: self.speed,
                 ..crate::sim::motion::MotionParams::default()
             },
             markers: self.markers,

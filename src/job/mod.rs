@@ -104,7 +104,8 @@ pub struct Summary {
     /// monocular run never initialised.
     pub initialization_frame: Option<usize>,
     pub keyframes: usize,
-    /// Frames without a measured pose after the initialisation.
+    /// Frames without a measured pose after the initialisation (a monocular run's frames waiting
+    /// for a new map after a long loss among them).
     pub tracking_lost_frames: usize,
     /// Points of the map: the fused cloud's (stereo), the triangulated points' (monocular).
     pub map_points: usize,
@@ -116,6 +117,10 @@ pub struct Summary {
     /// Maps a monocular run started (more than one: it was lost long enough to start anew).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub maps: Option<usize>,
+    /// Of those, the maps joined into the one given up before them where it was seen again
+    /// (`maps - maps_joined` frames of reference in the trajectory).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub maps_joined: Option<usize>,
     /// Lost frames a monocular run found again against its last keyframe.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub relocalisations: Option<usize>,
@@ -243,6 +248,7 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
         mean_matches: mean_matches(&vo.statuses),
         camera: None,
         maps: None,
+        maps_joined: None,
         relocalisations: None,
         keyframes_culled: None,
         window_adjustments: Some(vo.window_reports.len()),
@@ -283,7 +289,8 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
 fn lost_frames(statuses: &[FrameStatus]) -> usize {
     statuses
         .iter()
-        .filter(|s| s.lost && s.source != crate::odometry::PoseSource::Uninitialised)
+        .skip_while(|s| s.source == crate::odometry::PoseSource::Uninitialised)
+        .filter(|s| s.lost)
         .count()
 }
 

@@ -68,6 +68,7 @@ pub(super) fn run(
         mean_matches: mean_matches(&vo.statuses),
         camera: Some(camera),
         maps: Some(vo.maps_started),
+        maps_joined: Some(vo.maps_joined),
         relocalisations: Some(vo.relocalisations),
         keyframes_culled: Some(vo.keyframes_culled),
         window_adjustments: None,

@@ -197,7 +197,8 @@ impl SimParams {
     ///
     /// # Errors
     /// [`SimError::BadParameter`] for a blackout or sediment stretch that starts before 0 or
-    /// ends after the dive, a non-positive length, or a jolt centred outside the dive.
+    /// ends after the dive, a non-positive length, a jolt centred outside the dive, or a speed
+    /// outside 0-2 m/s.
     pub fn check_events(&self) -> Result<(), SimError> {
         let bad = |what, value, expected| {
             Err(SimError::BadParameter {
@@ -237,6 +238,10 @@ impl SimParams {
         }
         if !(self.imu_bias_scale.is_finite() && self.imu_bias_scale >= 0.0) {
             return bad("IMU bias scale", self.imu_bias_scale, "a scale >= 0");
+        }
+        let speed = self.motion.speed_m_s;
+        if !(speed.is_finite() && (0.0..=2.0).contains(&speed)) {
+            return bad("speed", speed, "0 <= M/S <= 2 (a diver's forward speed)");
         }
         let spin = self.motion.spin_start_s;
         if !(spin.is_finite() && spin >= 0.0 && spin < self.seconds) {
@@ -349,6 +354,8 @@ pub struct DiveSummary {
     /// Length of the turn on the spot at the start (s; left out without one).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub spin_start_s: Option<f64>,
+    /// The diver's forward speed (m/s).
+    pub speed_m_s: f64,
     /// True centres `[x, y, z]` (m, world) of the survey markers, on the rendered surface (left
     /// out without markers).
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -976,6 +983,7 @@ fn write_dive(
         }),
         jolts: params.jolts.clone(),
         spin_start_s: (params.motion.spin_start_s > 0.0).then_some(params.motion.spin_start_s),
+        speed_m_s: params.motion.speed_m_s,
         markers: world.markers.iter().map(|m| [m.x, m.y, m.z]).collect(),
         marker_distance_m: match world.markers.as_slice() {
             [a, b] => Some((a - b).norm()),

@@ -156,6 +156,12 @@ impl Pyramid {
     pub fn base(&self) -> &ImageF32 {
         &self.levels[0].img
     }
+
+    /// The coarsest level's image and its scale (full-resolution pixels per pixel: `2^level`).
+    pub fn top(&self) -> (&ImageF32, f64) {
+        let top = self.levels.len() - 1;
+        (&self.levels[top].img, f64::from(1u32 << top))
+    }
 }
 
 /// A point followed from one frame into the next.

@@ -3,6 +3,7 @@
 //!
 //! - [`features`]: corner detection with spatial bucketing so the whole image is used.
 //! - [`klt`]: image pyramids and the tracker; one [`klt::Track`] per tracked point.
+//! - [`register`]: the coarse shift between two views (relocalisation's guesses).
 //! - [`orb`]: ORB features (FAST-9, Harris, pyramid, steered BRIEF) and Hamming matching, for
 //!   the feature-matching study and, later, relocalisation and loop closure.
 //!
@@ -11,6 +12,7 @@
 pub mod features;
 pub mod klt;
 pub mod orb;
+pub mod register;
 
 /// A float gray image (values 0-255), row-major.
 #[derive(Debug, Clone, PartialEq)]

@@ -27,17 +27,30 @@
 //!    ([`MonoMap::cull_redundant_keyframes`]: ORB-SLAM's rule, 90 % of a keyframe's points
 //!    seen by three other keyframes), and new corners are detected away from the live tracks.
 //! 5. **Lost and relocalised**: a frame with too few inliers is looked for against the last
-//!    keyframe (`MonoOdometry::relocalise`): its points tracked by KLT from the keyframe's
-//!    image, each guessed where the predicted pose (constant velocity in SE(3), the rotation
-//!    from the gyro where there is one) puts it; a first PnP on those places the guesses of a
-//!    second round, and a second PnP with at least [`MonoParams::reloc_min_inliers`] inliers
-//!    gives the pose. The tracks then start anew on its inliers, each with its map point: the
-//!    same map, scale and frame. Otherwise the frame takes the predicted pose and is marked
-//!    lost; after [`MonoParams::reinit_after_lost`] lost frames in a row the map is given up and
-//!    the path initialises anew (a new world frame and scale: the trajectory's later part is
-//!    not in the earlier part's frame; joining the maps where the old one is seen again is not
-//!    built yet). ORB descriptors were tried for this and matched too poorly on the reef's sand
-//!    (see `benches/runs/2026-12-20-mono.md`).
+//!    keyframe ([`reloc`]): its points tracked by KLT from the keyframe's image, each guessed
+//!    where the predicted pose (constant velocity in SE(3), the rotation from the gyro where
+//!    there is one) puts it, or, when that finds nothing, where the coarse registration of the
+//!    keyframe's image against the frame puts it (the rotation taken out first, a shift per
+//!    tile: [`crate::track::register`]); a first PnP on those places the guesses of a second
+//!    round, and a second PnP with at least [`MonoParams::reloc_min_inliers`] inliers gives the
+//!    pose. The tracks then start anew on its inliers, each with its map point: the same map,
+//!    scale and frame. Otherwise the frame takes the predicted pose and is marked lost. ORB
+//!    descriptors were tried for this and matched too poorly on the reef's sand (see
+//!    `benches/runs/2026-12-20-mono.md`).
+//! 6. **Given up and joined again**: after [`MonoParams::reinit_after_lost`] lost frames in a
+//!    row the map is given up and the path initialises anew, but the map is kept with its last
+//!    keyframe. Each frame waiting for the new map, and each keyframe of the new map, is looked
+//!    for in it (the registration's guesses, the gyro's rotation since its keyframe):
+//!    - found before a new map exists, the old map goes on (*resumed*: a relocalisation); the
+//!      lost frames' predicted poses are replaced by the interpolation between the last pose
+//!      it found and this one;
+//!    - found at a keyframe of the new map, the new map is *joined* into it: its poses and
+//!      points moved into the old frame by the similarity that puts this frame at both poses
+//!      (the scale: the median ratio of the depths of the two maps' points near each other in
+//!      this frame), the lost frames between them interpolated, and tracking goes on in the
+//!      old map (the new map's points kept for the cloud).
+//!
+//!    One map is kept for this: of two given up, the one with more keyframes.
 //!
 //! The gyro (when the recording has one) predicts each frame's rotation, is a prior on it in
 //! the PnP's final refinement (the rotation since the last keyframe on top of the keyframe's,
@@ -47,9 +60,10 @@
 //! the trajectory is scored after a Sim(3) alignment.
 
 pub mod map;
+mod reloc;
 
 use image::GrayImage;
-use nalgebra::{Isometry3, UnitQuaternion, Vector2};
+use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 
@@ -57,7 +71,7 @@ use super::bundle::BundleParams;
 use super::{FrameStatus, PoseSource, StageMs};
 use crate::geometry::lm::RotationPrior;
 use crate::geometry::pnp::{
-    PnpCorrespondence, PnpFit, PnpParams, PnpRotationPrior, ransac_pnp, ransac_pnp_with_prior,
+    PnpCorrespondence, PnpFit, PnpParams, PnpRotationPrior, ransac_pnp_with_prior,
 };
 use crate::geometry::two_view::{Correspondence, InitParams, PointLimits, initialize};
 use crate::imu::InertialAid;
@@ -66,6 +80,7 @@ use crate::rig::Camera;
 use crate::track::features::{FeatureParams, good_features};
 use crate::track::klt::{KltParams, Pyramid, track};
 use map::{FeatureTrack, MonoMap};
+use reloc::{FoundTracks, Hints, KeyframeView, Lookup, depth, depth_ratio};
 
 /// Parameters of the monocular path.
 #[derive(Debug, Clone, PartialEq)]
@@ -170,20 +185,22 @@ enum State {
     Tracking,
 }
 
-/// Inliers the first round of a relocalisation needs (its pose only places the second round's
-/// guesses).
-const RELOC_FIRST_ROUND_INLIERS: usize = 12;
+/// Joining two maps: an old point and a new one closer than this in the frame (px) give a
+/// ratio of depths, the scale between the maps...
+const JOIN_PAIR_RADIUS_PX: f64 = 30.0;
+/// ... from at least this many pairs (else the ratio of the median depths).
+const JOIN_MIN_PAIRS: usize = 10;
 
-/// The last keyframe as relocalisation needs it: its image, and where its tracks with a live
-/// map point were (pixel, point).
+/// A map given up after a long loss, kept to be joined again where it is seen (module docs,
+/// step 6): the map, its last keyframe, and where its poses end in the trajectory.
 #[derive(Debug, Clone)]
-struct KeyframeView {
-    image: GrayImage,
-    seen: Vec<(Vector2<f64>, usize)>,
+struct GivenUp {
+    map: MonoMap,
+    view: KeyframeView,
+    /// The index in `body_poses` of the first pose after the last one the map found: from there
+    /// on, the lost frames' predictions, then the next map's poses.
+    first_after: usize,
 }
-
-/// Tracks found again in a lost frame: `(pixel, normalised, map point)` each.
-type FoundTracks = Vec<(Vector2<f64>, Vector2<f64>, usize)>;
 
 /// The running monocular odometry.
 pub struct MonoOdometry {
@@ -211,11 +228,20 @@ pub struct MonoOdometry {
     /// The last keyframe's image and its tracks with a live map point (pixel, point): what a
     /// lost frame is relocalised against.
     last_keyframe_view: Option<KeyframeView>,
-    /// Frames recovered by relocalisation after a loss.
+    /// The map given up after a long loss, while it is not joined again.
+    given_up: Option<GivenUp>,
+    /// The index in `body_poses` of the current map's first pose.
+    map_first_pose: usize,
+    /// The points of maps joined into this one (in its frame): they are in the cloud, not
+    /// tracked against.
+    joined_points: Vec<Vector3<f64>>,
+    /// Frames recovered by relocalisation after a loss (in the map they were lost in).
     pub relocalisations: usize,
-    /// The first frame (index) with a pose from a map, and how many maps were started.
+    /// The first frame (index) with a pose from a map, how many maps were started, and how many
+    /// of them were joined to the map given up before them.
     pub initialization_frame: Option<usize>,
     pub maps_started: usize,
+    pub maps_joined: usize,
     pub keyframes: usize,
     /// Keyframes culled as redundant (of `keyframes`).
     pub keyframes_culled: usize,
@@ -255,9 +281,13 @@ impl MonoOdometry {
             frame_index: 0,
             last_init_failure: None,
             last_keyframe_view: None,
+            given_up: None,
+            map_first_pose: 0,
+            joined_points: Vec::new(),
             relocalisations: 0,
             initialization_frame: None,
             maps_started: 0,
+            maps_joined: 0,
             keyframes: 0,
             keyframes_culled: 0,
             stage_ms: StageMs::default(),
@@ -298,7 +328,10 @@ impl MonoOdometry {
         };
         if matches!(self.state, State::Tracking) {
             self.track_frame(t_ns, image, &pyramid, rotation, &mut status);
-        } else {
+            if status.keyframe && self.given_up.is_some() {
+                self.join(t_ns, &pyramid, &mut status);
+            }
+        } else if !self.resume(t_ns, &pyramid, &mut status) {
             self.initialise(t_ns, image, &pyramid, &mut status);
         }
         self.previous = Some(pyramid);
@@ -481,6 +514,7 @@ impl MonoOdometry {
         status.keyframe = true;
         self.before_last = None;
         self.last = None;
+        self.map_first_pose = self.body_poses.len();
         // The reference's pose, unless an earlier map already gave its frame one (a restart).
         if self
             .body_poses
@@ -601,7 +635,7 @@ impl MonoOdometry {
         .ok()
         .filter(|f| f.inlier_count >= self.params.min_inliers);
         let relocalised = fit.is_none();
-        let Some(fit) = fit.or_else(|| self.relocalise(pyramid, &predicted)) else {
+        let Some(fit) = fit.or_else(|| self.relocalise(t_ns, pyramid, &predicted)) else {
             status.lost = true;
             status.source = if rotation.is_some() {
                 PoseSource::Inertial
@@ -611,6 +645,7 @@ impl MonoOdometry {
             self.lost_in_a_row += 1;
             self.record_pose(t_ns, predicted);
             if self.lost_in_a_row >= self.params.reinit_after_lost {
+                self.give_up();
                 self.start_reference(t_ns, pyramid);
             }
             return;
@@ -695,98 +730,260 @@ impl MonoOdometry {
                     .map(|p| (t.pixel, p))
             })
             .collect();
+        let Some(kf) = self.map.keyframes.last() else {
+            return;
+        };
         self.last_keyframe_view = Some(KeyframeView {
+            t_ns: kf.t_ns,
+            cam_from_world: kf.cam_from_world,
             image: image.clone(),
             seen,
         });
     }
 
-    /// The keyframe's points `seen` tracked by KLT from `kf` into `next`, each guessed where
-    /// `cam_from_world` puts it: `(pixel, normalised, point)` and the PnP correspondences.
-    fn track_from_keyframe(
-        &self,
-        kf: &Pyramid,
-        next: &Pyramid,
-        seen: &[(Vector2<f64>, usize)],
-        cam_from_world: &Isometry3<f64>,
-    ) -> (FoundTracks, Vec<PnpCorrespondence>) {
-        let mut points = Vec::new();
-        let mut guesses = Vec::new();
-        for (i, (pixel, p)) in seen.iter().enumerate() {
-            let q = cam_from_world * nalgebra::Point3::from(self.map.points[*p].p_in_world);
-            if let Some(at) = self.camera.project(&q.coords) {
-                points.push((i as u64, *pixel));
-                guesses.push(at - pixel);
-            }
-        }
-        let found = track(kf, next, &points, Some(&guesses), &self.params.klt);
-        let mut tracks = Vec::new();
-        let mut correspondences = Vec::new();
-        for t in &found {
-            let point = seen[t.id as usize].1;
-            let Ok(ray) = self.camera.unproject(&t.to) else {
-                continue;
-            };
-            let normalized = Vector2::new(ray.x, ray.y);
-            correspondences.push(PnpCorrespondence {
-                p_in_world: self.map.points[point].p_in_world,
-                observed: normalized,
-            });
-            tracks.push((t.to, normalized, point));
-        }
-        (tracks, correspondences)
+    /// The rotation `cam_frame_from_cam_keyframe` by the gyro from `keyframe_t_ns` to `t_ns`.
+    fn gyro_from_keyframe(&self, keyframe_t_ns: i64, t_ns: i64) -> Option<UnitQuaternion<f64>> {
+        let r = self
+            .inertial
+            .as_ref()?
+            .body_rotation(keyframe_t_ns, t_ns)
+            .ok()?;
+        let q = self.body_from_cam.rotation;
+        Some((q.inverse() * r.body0_from_body1 * q).inverse())
     }
 
-    /// A lost frame found again: the last keyframe's points tracked into it by KLT from where
-    /// the predicted pose puts them, then PnP in RANSAC with at least
-    /// [`MonoParams::reloc_min_inliers`] inliers. On success the tracks start anew on the
-    /// inliers, each with its map point (the frame is then tracked as any other, and becomes a
-    /// keyframe when its inliers are few against the last keyframe's).
-    fn relocalise(&mut self, next: &Pyramid, predicted: &Isometry3<f64>) -> Option<PnpFit> {
-        let KeyframeView { image, seen } = self.last_keyframe_view.as_ref()?;
-        let seen: Vec<(Vector2<f64>, usize)> = seen
-            .iter()
-            .copied()
-            .filter(|(_, p)| !self.map.points[*p].bad)
-            .collect();
-        let kf = Pyramid::new(image, self.params.klt.levels);
-        // Two rounds: the points tracked from the predicted pose give a first pose (a few
-        // inliers suffice for it), which places the guesses of the second round.
-        let first = self.track_from_keyframe(&kf, next, &seen, predicted);
-        let rough = PnpParams {
-            min_inliers: RELOC_FIRST_ROUND_INLIERS,
-            ..self.params.pnp
-        };
-        let pose = ransac_pnp(&first.1, &rough, &mut self.rng)
-            .ok()?
-            .cam_from_world;
-        let (tracks, correspondences) = self.track_from_keyframe(&kf, next, &seen, &pose);
-        let params = PnpParams {
-            min_inliers: self.params.reloc_min_inliers,
-            ..self.params.pnp
-        };
-        let fit = ransac_pnp(&correspondences, &params, &mut self.rng).ok()?;
+    /// The tracks start anew on `found` (a relocalisation's inliers), each with its map point.
+    fn restart_tracks(&mut self, found: FoundTracks) {
         self.tracks.clear();
-        for ((pixel, normalized, point), inlier) in tracks.into_iter().zip(&fit.inliers) {
-            if *inlier {
-                self.next_id += 1;
-                self.tracks.push(FeatureTrack {
-                    id: self.next_id,
-                    pixel,
-                    normalized,
-                    birth: None,
-                    point: Some(point),
-                });
-            }
+        for (pixel, normalized, point) in found {
+            self.next_id += 1;
+            self.tracks.push(FeatureTrack {
+                id: self.next_id,
+                pixel,
+                normalized,
+                birth: None,
+                point: Some(point),
+            });
         }
+    }
+
+    /// A lost frame found again in the map against its last keyframe ([`reloc`]: the guesses
+    /// from the predicted pose, else from the registration of the images). On success the
+    /// tracks start anew on the inliers, each with its map point (the frame is then tracked as
+    /// any other, and becomes a keyframe when its inliers are few against the last keyframe's).
+    fn relocalise(
+        &mut self,
+        t_ns: i64,
+        next: &Pyramid,
+        predicted: &Isometry3<f64>,
+    ) -> Option<PnpFit> {
+        let view = self.last_keyframe_view.as_ref()?;
+        let frame_from_keyframe = self
+            .gyro_from_keyframe(view.t_ns, t_ns)
+            .unwrap_or(predicted.rotation * view.cam_from_world.rotation.inverse());
+        let hints = Hints {
+            predicted: Some(*predicted),
+            frame_from_keyframe: Some(frame_from_keyframe),
+        };
+        let lookup = Lookup {
+            camera: &self.camera,
+            params: &self.params,
+            map: &self.map,
+            view,
+        };
+        let (fit, found) = lookup.find(next, &hints, &mut self.rng)?;
+        self.restart_tracks(found);
         self.relocalisations += 1;
-        // The correspondences are now the new tracks, one for one with the fit's flags.
-        let inliers = vec![true; self.tracks.len()];
-        Some(PnpFit {
-            inlier_count: inliers.len(),
-            inliers,
-            ..fit
-        })
+        Some(fit)
+    }
+
+    /// The map is given up after a long loss: kept, with its last keyframe, to be joined again.
+    /// One map is kept: when one given up earlier is still apart, the one with more keyframes
+    /// (a map started on the marine snow of a blackout lives a few frames); the other stays
+    /// apart in the trajectory.
+    fn give_up(&mut self) {
+        let Some(view) = self.last_keyframe_view.take() else {
+            return;
+        };
+        let Some(first_after) = self.body_poses.len().checked_sub(self.lost_in_a_row) else {
+            return;
+        };
+        if self
+            .given_up
+            .as_ref()
+            .is_some_and(|g| g.map.live_keyframes() >= self.map.live_keyframes())
+        {
+            return;
+        }
+        self.given_up = Some(GivenUp {
+            map: std::mem::take(&mut self.map),
+            view,
+            first_after,
+        });
+    }
+
+    /// The frame `next` looked for in the map given up last (the registration's guesses, the
+    /// gyro's rotation where there is one).
+    fn find_in_given_up(&mut self, t_ns: i64, next: &Pyramid) -> Option<(PnpFit, FoundTracks)> {
+        let given = self.given_up.as_ref()?;
+        let hints = Hints {
+            predicted: None,
+            frame_from_keyframe: self.gyro_from_keyframe(given.view.t_ns, t_ns),
+        };
+        let lookup = Lookup {
+            camera: &self.camera,
+            params: &self.params,
+            map: &given.map,
+            view: &given.view,
+        };
+        lookup.find(next, &hints, &mut self.rng)
+    }
+
+    /// Before a new map exists: the frame found in the map given up, which then goes on (the
+    /// lost frames' predicted poses replaced by the interpolation between the last pose it
+    /// found and this one). Whether it was.
+    fn resume(&mut self, t_ns: i64, next: &Pyramid, status: &mut FrameStatus) -> bool {
+        let Some((fit, found)) = self.find_in_given_up(t_ns, next) else {
+            return false;
+        };
+        let Some(given) = self.given_up.take() else {
+            return false;
+        };
+        self.map = given.map;
+        self.last_keyframe_view = Some(given.view);
+        self.restart_tracks(found);
+        self.state = State::Tracking;
+        self.relocalisations += 1;
+        self.take_up_again(&fit);
+        let end = self.world_from_body(&fit.cam_from_world);
+        self.bridge(given.first_after, self.body_poses.len(), t_ns, &end);
+        self.before_last = None;
+        self.last = None;
+        status.tracks = self.tracks.len();
+        status.correspondences = fit.inlier_count;
+        status.inliers = fit.inlier_count;
+        status.lost = false;
+        status.source = PoseSource::Vision;
+        self.record_pose(t_ns, fit.cam_from_world);
+        true
+    }
+
+    /// At a keyframe of a map started after a long loss: the frame found in the map given up
+    /// joins the two (module docs, step 6). The new map's poses and points are moved into the
+    /// old one's frame by the similarity that puts this frame at both poses, its scale the
+    /// ratio of the depths of the two maps' points seen here; the lost frames between them are
+    /// interpolated; tracking goes on in the old map, the new one's points kept for the cloud.
+    fn join(&mut self, t_ns: i64, next: &Pyramid, status: &mut FrameStatus) {
+        let Some((_, cam_from_new)) = self.last.filter(|l| l.0 == t_ns) else {
+            return;
+        };
+        let Some((fit, found)) = self.find_in_given_up(t_ns, next) else {
+            return;
+        };
+        let Some(given) = self.given_up.take() else {
+            return;
+        };
+        let cam_from_old = fit.cam_from_world;
+        let old: Vec<(Vector2<f64>, f64)> = found
+            .iter()
+            .map(|(pixel, _, p)| {
+                (
+                    *pixel,
+                    depth(&cam_from_old, &given.map.points[*p].p_in_world),
+                )
+            })
+            .collect();
+        let new: Vec<(Vector2<f64>, f64)> = self
+            .tracks
+            .iter()
+            .filter_map(|t| {
+                let p = self.map.points.get(t.point?).filter(|p| !p.bad)?;
+                Some((t.pixel, depth(&cam_from_new, &p.p_in_world)))
+            })
+            .collect();
+        let Some(scale) = depth_ratio(&old, &new, JOIN_PAIR_RADIUS_PX, JOIN_MIN_PAIRS)
+            .filter(|s| s.is_finite() && *s > 0.0)
+        else {
+            self.given_up = Some(given);
+            return;
+        };
+        // old_from_new(x) = cam_from_old⁻¹ (scale · cam_from_new(x)).
+        let rotation = cam_from_old.rotation.inverse() * cam_from_new.rotation;
+        let translation = cam_from_old.rotation.inverse()
+            * (scale * cam_from_new.translation.vector - cam_from_old.translation.vector);
+        let move_point = |p: &Vector3<f64>| scale * (rotation * p) + translation;
+        let cam_from_body = self.body_from_cam.inverse();
+        for p in &mut self.body_poses[self.map_first_pose..] {
+            let world_from_cam = p.world_from_frame * self.body_from_cam;
+            let moved = Isometry3::from_parts(
+                move_point(&world_from_cam.translation.vector).into(),
+                rotation * world_from_cam.rotation,
+            );
+            p.world_from_frame = moved * cam_from_body;
+        }
+        if let Some(first) = self.body_poses.get(self.map_first_pose).copied() {
+            self.bridge(
+                given.first_after,
+                self.map_first_pose,
+                first.t_ns,
+                &first.world_from_frame,
+            );
+        }
+        self.joined_points.extend(
+            self.map
+                .points
+                .iter()
+                .filter(|p| !p.bad)
+                .map(|p| move_point(&p.p_in_world)),
+        );
+        self.map = given.map;
+        self.last_keyframe_view = Some(given.view);
+        self.restart_tracks(found);
+        self.maps_joined += 1;
+        self.take_up_again(&fit);
+        // This frame's pose is the old map's.
+        if let Some(last) = self.body_poses.last_mut() {
+            last.world_from_frame = cam_from_old.inverse() * cam_from_body;
+        }
+        self.before_last = None;
+        self.last = Some((t_ns, cam_from_old));
+        status.tracks = self.tracks.len();
+        status.inliers = fit.inlier_count;
+    }
+
+    /// The counters of a map taken up again at a frame found in it by `fit`.
+    fn take_up_again(&mut self, fit: &PnpFit) {
+        self.lost_in_a_row = 0;
+        self.keyframe_inliers = fit.inlier_count;
+        self.frames_since_keyframe = 0;
+        // The next bias measurement spans the loss, from the map's last keyframe.
+        self.last_bias_commit_ns = self.map.keyframes.last().map(|k| k.t_ns);
+    }
+
+    /// `world_from_body` of a camera at `cam_from_world`.
+    fn world_from_body(&self, cam_from_world: &Isometry3<f64>) -> Isometry3<f64> {
+        cam_from_world.inverse() * self.body_from_cam.inverse()
+    }
+
+    /// The poses `body_poses[from..to]` (lost frames' predictions) replaced by the
+    /// interpolation in time between the pose before them and `end` (`world_from_body` at
+    /// `end_t_ns`): the translation linear, the rotation by slerp.
+    fn bridge(&mut self, from: usize, to: usize, end_t_ns: i64, end: &Isometry3<f64>) {
+        let Some(start) = from
+            .checked_sub(1)
+            .and_then(|i| self.body_poses.get(i).copied())
+        else {
+            return;
+        };
+        let span = (end_t_ns - start.t_ns) as f64;
+        if span <= 0.0 {
+            return;
+        }
+        let to = to.min(self.body_poses.len());
+        for p in self.body_poses.iter_mut().take(to).skip(from) {
+            let f = ((p.t_ns - start.t_ns) as f64 / span).clamp(0.0, 1.0);
+            p.world_from_frame = start.world_from_frame.lerp_slerp(end, f);
+        }
     }
 
     /// The vision rotation from the previous keyframe to keyframe `kf` teaches the gyro bias;
@@ -811,18 +1008,20 @@ impl MonoOdometry {
         aid.observe_vision(a.t_ns, b.t_ns, &body);
     }
 
-    /// Live map points.
+    /// Live map points (with those of the maps joined into it).
     pub fn map_points(&self) -> usize {
-        self.map.live_points()
+        self.map.live_points() + self.joined_points.len()
     }
 
-    /// The live map points in the world (for `cloud.ply`).
+    /// The live map points in the world, with those of the maps joined into it (for
+    /// `cloud.ply`).
     pub fn points_in_world(&self) -> Vec<nalgebra::Vector3<f64>> {
         self.map
             .points
             .iter()
             .filter(|p| !p.bad)
             .map(|p| p.p_in_world)
+            .chain(self.joined_points.iter().copied())
             .collect()
     }
 }
