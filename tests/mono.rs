@@ -20,7 +20,7 @@ fn a_simulated_dive_is_tracked_up_to_scale() {
     assert!(init <= 10, "initialised at frame {init}");
     assert_eq!(s["tracking_lost_frames"], 0, "{s}");
     assert_eq!(s["align"], "sim3");
-    // 0.73 % here (7 mm over 0.99 m); the trinocular path gets 0.37 % on this dive.
+    // 0.55 % here; the trinocular path gets 0.37 % on this dive.
     let ate = s["ate_percent_of_path"].as_f64().unwrap();
     assert!(ate < 1.0, "ATE {ate} % of path");
     assert!(s["map_points"].as_u64().unwrap() > 500);
@@ -124,7 +124,7 @@ fn a_turn_on_the_spot_before_the_swim_initialises_soon_after_the_first_translati
     assert!(init <= 52 + 30, "initialised at frame {init}");
     assert_eq!(s["tracking_lost_frames"], 0);
     assert_eq!(s["maps"], 1);
-    // 2.5 % here (the plain OpenCV monocular VO: 4.2 %); the trinocular path gets 0.11 %.
+    // 1.8 % here (the plain OpenCV monocular VO: 4.2 %); the trinocular path gets 0.11 %.
     let ate = s["ate_percent_of_path"].as_f64().unwrap();
     assert!(ate < 4.0, "ATE {ate} %");
 }
@@ -137,7 +137,7 @@ fn a_blackout_is_crossed_by_relocalising_against_the_last_keyframe() {
     assert_eq!(s["maps"], 1, "{s}");
     assert!(s["relocalisations"].as_u64().unwrap() >= 1);
     assert_eq!(s["tracking_lost_frames"], 15, "{s}");
-    // 0.55 % here.
+    // 0.57 % here.
     let ate = s["ate_percent_of_path"].as_f64().unwrap();
     assert!(ate < 1.5, "ATE {ate} %");
 }

@@ -6,9 +6,10 @@
 use nalgebra::{Isometry3, Vector2, Vector3};
 
 use super::MonoParams;
+use crate::geometry::lm::RotationPrior;
 use crate::geometry::two_view::triangulate;
 use crate::odometry::bundle::{
-    BundleObservation, BundleParams, BundleProblem, Measured, bundle_adjust,
+    BundleObservation, BundleParams, BundleProblem, Measured, RelativeRotation, bundle_adjust,
 };
 
 /// Keyframes at the old end of the local window held fixed (with the older keyframes that see
@@ -194,10 +195,13 @@ impl MonoMap {
     /// window fixed (a monocular window's gauge: position, orientation and scale) and so are the
     /// older keyframes that see those points (their observations hold the points); then every
     /// observation left with a residual above `params.cull_px` is dropped and points seen fewer
-    /// than twice are culled. The adjustment's report and the number of culled points.
+    /// than twice are culled. `rotation_prior(t0, t1)` (the gyro's, where there is one) is a
+    /// prior on the rotation between each two neighbours of the window. The adjustment's report
+    /// and the number of culled points.
     pub fn local_bundle_adjustment(
         &mut self,
         params: &MonoParams,
+        rotation_prior: &dyn Fn(i64, i64) -> Option<RotationPrior>,
     ) -> (crate::odometry::bundle::BundleReport, usize) {
         let window = self.window(params.window);
         let in_window = |k: usize| window.binary_search(&k).is_ok();
@@ -241,6 +245,16 @@ impl MonoMap {
                     pose: slot[&k],
                     point: j,
                     measured: Measured::Normalized(m),
+                });
+            }
+        }
+        for (i, pair) in window.windows(2).enumerate() {
+            let (a, b) = (&self.keyframes[pair[0]], &self.keyframes[pair[1]]);
+            if let Some(prior) = rotation_prior(a.t_ns, b.t_ns) {
+                problem.rotation_priors.push(RelativeRotation {
+                    from: i,
+                    to: i + 1,
+                    prior,
                 });
             }
         }
@@ -295,6 +309,99 @@ mod tests {
             m.add_point(Vector3::new(0.0, 0.0, 2.0), obs);
         }
         m
+    }
+
+    /// Six keyframes 0.1 m apart along x over a field of points 2 m away, each turned a little
+    /// about its optical axis, and the points' exact views.
+    fn window_over_points() -> (MonoMap, Vec<Isometry3<f64>>) {
+        let truth: Vec<Isometry3<f64>> = (0..6)
+            .map(|k| {
+                let k = f64::from(k);
+                Isometry3::new(
+                    Vector3::new(-0.1 * k, 0.0, 0.0),
+                    Vector3::new(0.0, 0.0, 0.01 * k),
+                )
+            })
+            .collect();
+        let mut m = MonoMap::default();
+        for (k, pose) in truth.iter().enumerate() {
+            m.add_keyframe(k as i64 * 100_000_000, *pose);
+        }
+        for i in 0..60 {
+            let p = Vector3::new(
+                -0.6 + 0.04 * f64::from(i % 30),
+                -0.4 + 0.8 * f64::from(i / 30),
+                2.0 + 0.2 * f64::from(i % 7) / 7.0,
+            );
+            let obs = truth
+                .iter()
+                .enumerate()
+                .map(|(k, pose)| {
+                    let q = pose * nalgebra::Point3::from(p);
+                    (k, Vector2::new(q.x / q.z, q.y / q.z))
+                })
+                .collect();
+            m.add_point(p, obs);
+        }
+        (m, truth)
+    }
+
+    #[test]
+    fn the_gyros_relative_rotations_enter_the_local_bundle_adjustment() {
+        let params = MonoParams::default();
+        let no_prior = |_: i64, _: i64| None;
+        // Exact views, and a prior that says keyframe 4 turned 2 degrees more about the optical
+        // axis than keyframe 3 did, with a tiny covariance: the prior wins.
+        let turn = |t0: i64, t1: i64| {
+            let extra = if t1 == 400_000_000 {
+                2f64.to_radians()
+            } else {
+                0.0
+            };
+            let (k0, k1) = (t0 as f64 / 1e8, t1 as f64 / 1e8);
+            Some(RotationPrior {
+                rotation: nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(
+                    0.0,
+                    0.0,
+                    0.01 * (k1 - k0) + extra,
+                )),
+                cov_rad2: nalgebra::Matrix3::identity() * 1e-12,
+            })
+        };
+        let relative = |m: &MonoMap, a: usize, b: usize| {
+            (m.keyframes[b].cam_from_world.rotation
+                * m.keyframes[a].cam_from_world.rotation.inverse())
+            .scaled_axis()
+            .z
+        };
+        let (mut plain, truth) = window_over_points();
+        plain.local_bundle_adjustment(&params, &no_prior);
+        for (k, pose) in truth.iter().enumerate() {
+            let moved = plain.keyframes[k]
+                .cam_from_world
+                .rotation
+                .angle_to(&pose.rotation);
+            assert!(
+                moved < 1e-9,
+                "keyframe {k} moved {moved} rad without a prior"
+            );
+        }
+        let (mut held, _) = window_over_points();
+        held.local_bundle_adjustment(&params, &turn);
+        let turned = relative(&held, 3, 4);
+        assert!(
+            (turned - (0.01 + 2f64.to_radians())).abs() < 1e-4,
+            "keyframes 3 to 4 turned {turned} rad"
+        );
+        // The fixed two and the rotations between the others are as the prior says.
+        assert!(
+            held.keyframes[0]
+                .cam_from_world
+                .rotation
+                .angle_to(&truth[0].rotation)
+                < 1e-12
+        );
+        assert!((relative(&held, 4, 5) - 0.01).abs() < 1e-4);
     }
 
     #[test]

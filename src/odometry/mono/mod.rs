@@ -55,9 +55,10 @@
 //! The gyro (when the recording has one) predicts each frame's rotation, is a prior on it in
 //! the PnP's final refinement (the rotation since the last keyframe on top of the keyframe's,
 //! weighed by the gyro's covariance against observations of [`MonoParams::sigma_px`]:
-//! [`crate::geometry::pnp::PnpRotationPrior`]), and the vision rotations between keyframes
-//! teach its bias, as in the stereo path. The scale stays unknown:
-//! the trajectory is scored after a Sim(3) alignment.
+//! [`crate::geometry::pnp::PnpRotationPrior`]), holds the rotation between each two
+//! neighbours of the local bundle adjustment's window (with its covariance, as the stereo
+//! path's window does), and the vision rotations between keyframes teach its bias, as in the
+//! stereo path. The scale stays unknown: the trajectory is scored after a Sim(3) alignment.
 
 pub mod map;
 mod reloc;
@@ -695,7 +696,9 @@ impl MonoOdometry {
     ) -> Isometry3<f64> {
         let kf = self.map.add_keyframe(t_ns, cam_from_world);
         self.map.extend(kf, &mut self.tracks, &self.params);
-        self.map.local_bundle_adjustment(&self.params);
+        let (inertial, body_from_cam) = (self.inertial.as_ref(), &self.body_from_cam);
+        let prior = |t0: i64, t1: i64| keyframe_rotation_prior(inertial?, body_from_cam, t0, t1);
+        self.map.local_bundle_adjustment(&self.params, &prior);
         let births: Vec<usize> = self
             .tracks
             .iter()
@@ -1024,4 +1027,23 @@ impl MonoOdometry {
             .chain(self.joined_points.iter().copied())
             .collect()
     }
+}
+
+/// The gyro's rotation between two keyframe times as a prior on `cam1_from_cam0` (with the
+/// covariance of a right perturbation), for the local bundle adjustment.
+fn keyframe_rotation_prior(
+    inertial: &InertialAid,
+    body_from_cam: &Isometry3<f64>,
+    t0_ns: i64,
+    t1_ns: i64,
+) -> Option<RotationPrior> {
+    let r = inertial.body_rotation(t0_ns, t1_ns).ok()?;
+    let q = body_from_cam.rotation;
+    let a = q.inverse().to_rotation_matrix().into_inner();
+    let cam0_from_cam1 = q.inverse() * r.body0_from_body1 * q;
+    let m = cam0_from_cam1.to_rotation_matrix().into_inner();
+    Some(RotationPrior {
+        rotation: cam0_from_cam1.inverse(),
+        cov_rad2: m * (a * r.cov_rad2 * a.transpose()) * m.transpose(),
+    })
 }
