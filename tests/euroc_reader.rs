@@ -161,7 +161,7 @@ fn listed_rows_without_images_are_dropped() {
     assert_eq!(cam1.listed_rows, 5);
     assert_eq!(cam1.entries.len(), 4);
     assert_eq!(cam1.missing_images(), 1);
-    assert!(cam1.entries.iter().all(|e| e.path.is_file()));
+    assert!(cam1.entries.iter().all(|e| e.source.path().is_file()));
     assert_eq!(rec.synchronised(0).len(), 4);
 }
 

@@ -43,6 +43,7 @@ impl Args {
             sediment: Vec::new(),
             markers: None,
             imu_bias_scale: 1.0,
+            format: crate::sim::DiveFormat::Euroc,
             quiet: true,
             json: false,
         }

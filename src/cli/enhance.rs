@@ -24,7 +24,9 @@ use super::{bad_argument, bad_input};
 use crate::enhance::{
     EnhanceParams, Method, StreamEnhancer, enhance, mean_gradient, psnr, ssim, uciqe, uiqm,
 };
-use crate::io::euroc::{ReadOptions, read_euroc, read_image};
+use crate::io::bag::BagTopics;
+use crate::io::euroc::{ImageSource, read_image};
+use crate::rig::Medium;
 
 /// File extensions read as images in a folder.
 const IMAGE_EXTENSIONS: [&str; 9] = [
@@ -71,7 +73,7 @@ struct Job {
     /// A recording's camera, the image's index in it and its time stamp: the camera's
     /// images are one stream, enhanced in time order.
     camera: Option<(String, usize, i64)>,
-    input: PathBuf,
+    input: ImageSource,
     /// The name the reference is looked up by (the file stem).
     stem: String,
     output: PathBuf,
@@ -216,28 +218,30 @@ fn is_recording(dir: &Path) -> bool {
 
 /// What to enhance, and where each result goes.
 fn jobs(input: &Path, out: &Path) -> anyhow::Result<Vec<Job>> {
-    if input.is_file() {
+    if input.is_file() && !crate::io::bag::is_bag(input) {
         return Ok(vec![Job {
             camera: None,
-            input: input.to_path_buf(),
+            input: ImageSource::File(input.to_path_buf()),
             stem: stem(input),
             output: out.join(format!("{}.png", stem(input))),
         }]);
     }
-    if !input.is_dir() {
+    if !input.is_dir() && !crate::io::bag::is_bag(input) {
         return Err(bad_input(input, "no such image or folder"));
     }
-    let jobs: Vec<Job> = if is_recording(input) {
-        let rec =
-            read_euroc(input, &ReadOptions::default()).map_err(|e| bad_input(&e.path, &e.kind))?;
+    let jobs: Vec<Job> = if is_recording(input) || crate::io::bag::is_bag(input) {
+        let (rec, _) = crate::io::read_recording(input, &BagTopics::default(), Medium::Air)
+            .map_err(|e| bad_input(&e.path, &e.kind))?;
         rec.cameras
             .iter()
             .flat_map(|cam| {
                 cam.entries.iter().enumerate().map(move |(i, e)| Job {
                     camera: Some((cam.name.clone(), i, e.t_ns)),
-                    input: e.path.clone(),
-                    stem: stem(&e.path),
-                    output: out.join(&cam.name).join(format!("{}.png", stem(&e.path))),
+                    input: e.source.clone(),
+                    stem: e.source.stem(e.t_ns),
+                    output: out
+                        .join(&cam.name)
+                        .join(format!("{}.png", e.source.stem(e.t_ns))),
                 })
             })
             .collect()
@@ -248,7 +252,7 @@ fn jobs(input: &Path, out: &Path) -> anyhow::Result<Vec<Job>> {
                 camera: None,
                 stem: stem(&p),
                 output: out.join(format!("{}.png", stem(&p))),
-                input: p,
+                input: ImageSource::File(p),
             })
             .collect()
     };
@@ -378,7 +382,7 @@ impl Args {
         let mut pass_ms = vec![0.0; self.repeat];
         let mut scores = Vec::with_capacity(jobs.len());
         for job in &jobs {
-            let img = read_image(&job.input).map_err(|e| bad_input(&e.path, &e.kind))?;
+            let img = job.input.read().map_err(|e| bad_input(&e.path, &e.kind))?;
             let reference = match &references {
                 Some((dir, files)) => {
                     let path = reference_for(dir, &job.stem, files)?;
@@ -441,11 +445,13 @@ impl Args {
                 None => (None, None),
             };
             scores.push(ImageScore {
-                name: job
-                    .input
-                    .file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
+                name: match &job.input {
+                    ImageSource::File(path) => path
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default(),
+                    ImageSource::Bag(_) => format!("{}.png", job.stem),
+                },
                 ms: median(times),
                 scores: Scores {
                     psnr: p,

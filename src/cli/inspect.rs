@@ -1,4 +1,5 @@
-//! `reefmap inspect INPUT [--json]`: what an EuRoC/ASL recording holds.
+//! `reefmap inspect INPUT [--json]`: what an EuRoC/ASL recording holds (a bag: see
+//! [`super::inspect_bag`]).
 //!
 //! One stream per sensor folder: cameras (`kind: image`, size and encoding from the first
 //! image's header only), `imu0` (`kind: imu`), `orient0` (`kind: imu`, type
@@ -34,7 +35,8 @@ const MAX_LISTED_GAPS: usize = 50;
 /// Tell what a recording holds.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// An EuRoC/ASL folder (the folder holding `mav0/`, or `mav0/` itself).
+    /// An EuRoC/ASL folder (the folder holding `mav0/`, or `mav0/` itself), or a ROS 2 bag
+    /// (an `.mcap` file or a rosbag2 folder).
     pub input: PathBuf,
     /// Print one JSON object on stdout.
     #[arg(long)]
@@ -49,6 +51,25 @@ impl Args {
     /// missing or malformed; I/O errors writing stdout.
     pub fn run(&self) -> anyhow::Result<()> {
         let started = Instant::now();
+        if crate::io::bag::is_bag(&self.input) {
+            let report = super::inspect_bag::inspect_bag(&self.input)
+                .map_err(|e| bad_input(&e.path, &e.kind))?;
+            let report = super::inspect_bag::BagReport {
+                timings: Timings {
+                    total_ms: started.elapsed().as_secs_f64() * 1e3,
+                },
+                ..report
+            };
+            let mut out = std::io::stdout().lock();
+            if self.json {
+                serde_json::to_writer(&mut out, &report)?;
+                writeln!(out)?;
+            } else {
+                write!(out, "{}", super::inspect_bag::render_bag_table(&report))?;
+            }
+            out.flush()?;
+            return Ok(());
+        }
         let report = inspect(&self.input).map_err(|e| bad_input(&e.path, &e.kind))?;
         let report = Report {
             timings: Timings {
@@ -275,7 +296,7 @@ pub fn inspect(input: &Path) -> Result<Report, EurocError> {
             &mut gaps,
         );
         if let Some(first) = cam.entries.first() {
-            let info = probe_image(&first.path)?;
+            let info = probe_image(first.source.path())?;
             s.width = Some(info.width);
             s.height = Some(info.height);
             s.encoding = Some(info.encoding.as_str());
@@ -366,7 +387,7 @@ pub fn inspect(input: &Path) -> Result<Report, EurocError> {
     })
 }
 
-fn calibration_report(calib: &Calibration) -> CalibrationReport {
+pub(crate) fn calibration_report(calib: &Calibration) -> CalibrationReport {
     let cameras = calib
         .cameras
         .iter()

@@ -9,6 +9,7 @@ pub mod demo;
 pub mod enhance;
 pub mod eval;
 pub mod inspect;
+pub mod inspect_bag;
 pub mod measure;
 pub mod mesh;
 pub mod process;
@@ -29,12 +30,12 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Write a synthetic reef dive with exact ground truth (EuRoC/ASL folder).
+    /// Write a synthetic reef dive with exact ground truth (EuRoC/ASL folder or ROS 2 bag).
     #[command(allow_negative_numbers = true)]
     Simulate(simulate::Args),
     /// Simulate the default trinocular dive, process it, compare with its ground truth.
     Demo(demo::Args),
-    /// The main job: a recording (EuRoC/ASL folder) into a camera trajectory.
+    /// The main job: a recording (EuRoC/ASL folder or ROS 2 bag) into a camera trajectory.
     Process(process::Args),
     /// Monocular runs (one per enhancement method) beside the stereo run on one recording.
     Compare(compare::Args),

@@ -1,6 +1,6 @@
 //! `reefmap process INPUT --out DIR [--calib FILE] [--mode trinocular|stereo|mono] [--camera N]
 //! [--enhance METHOD] [--gt FILE]`:
-//! the main job on an EuRoC/ASL folder (a simulated dive or a real recording): stereo,
+//! the main job on an EuRoC/ASL folder or a ROS 2 bag (a simulated dive or a real recording): stereo,
 //! trinocular or monocular visual odometry, written as `trajectory.tum` (body frame), `trajectory_cam0.tum`,
 //! `frames.csv` (per-frame status) and `summary.json`. The job itself is [`crate::job`]; this
 //! file parses the flags, shows the progress and prints the outcome.
@@ -16,12 +16,14 @@ use crate::rig::rigfile::Mode;
 /// Process a recording into a trajectory.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// An EuRoC/ASL folder (holding `mav0/`, or `mav0/` itself).
+    /// An EuRoC/ASL folder (holding `mav0/`, or `mav0/` itself), or a ROS 2 bag: an `.mcap`
+    /// file, or a rosbag2 folder (`metadata.yaml` and its `.mcap` files).
     pub input: PathBuf,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
-    /// Calibration to use instead of the recording's `sensor.yaml` files.
+    /// Calibration to use instead of the recording's own: a reefmap, Kalibr, OpenCV or ROS
+    /// CameraInfo file, or an EuRoC/ASL folder (its `sensor.yaml` files).
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// Processing mode (default: what the cameras allow).
@@ -44,6 +46,17 @@ pub struct Args {
     /// Ground truth (TUM) to score against, when the recording carries none.
     #[arg(long)]
     pub gt: Option<PathBuf>,
+    /// A bag's camera image topics, cam0 first (default: the `/camN/...` image topics, or
+    /// the bag's one image topic).
+    #[arg(long, value_delimiter = ',', value_name = "TOPIC,...")]
+    pub camera_topics: Vec<String>,
+    /// A bag's IMU topic (default: `/imu0`, or the bag's one `sensor_msgs/msg/Imu` topic).
+    #[arg(long, value_name = "TOPIC")]
+    pub imu_topic: Option<String>,
+    /// A bag's ground-truth topic (`geometry_msgs/msg/PoseStamped`, the body in the world;
+    /// default `/gt/pose`).
+    #[arg(long, value_name = "TOPIC")]
+    pub gt_topic: Option<String>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -71,6 +84,11 @@ impl Args {
         JobConfig {
             input: self.input.clone(),
             out: self.out.clone(),
+            topics: crate::io::bag::BagTopics {
+                cameras: self.camera_topics.clone(),
+                imu: self.imu_topic.clone(),
+                ground_truth: self.gt_topic.clone(),
+            },
             calib: self.calib.clone(),
             mode: self.mode,
             max_disp: self.max_disp,

@@ -9,7 +9,7 @@ use anyhow::Context;
 
 use super::{bad_argument, bad_input};
 use crate::rig::rigfile::{Rig, RigError};
-use crate::sim::{Blackout, Sediment, SimError, SimParams, WaterKind, simulate};
+use crate::sim::{Blackout, DiveFormat, Sediment, SimError, SimParams, WaterKind, simulate};
 
 /// Write a synthetic reef dive with ground truth (EuRoC/ASL folder, groundtruth.tum,
 /// groundtruth_cam0.tum, truth/seabed.ply).
@@ -66,6 +66,11 @@ pub struct Args {
     /// rad/s) and N(0, 0.03 m/s²) at 1). E.g. 4 for a poorly calibrated accelerometer.
     #[arg(long, value_name = "K", default_value_t = 1.0)]
     pub imu_bias_scale: f64,
+    /// Write the dive as an EuRoC/ASL folder (`mav0/`) or as a ROS 2 bag (`dive.mcap`:
+    /// images, camera info, IMU, `/tf_static`, ground truth on `/gt/pose`); the truth files
+    /// beside it either way.
+    #[arg(long, value_enum, default_value_t = DiveFormat::Euroc)]
+    pub format: DiveFormat,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -103,6 +108,7 @@ impl Args {
             },
             markers: self.markers,
             imu_bias_scale: self.imu_bias_scale,
+            format: self.format,
             ..SimParams::default()
         };
         let show = !self.quiet && !self.json && std::io::stderr().is_terminal();

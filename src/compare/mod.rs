@@ -204,8 +204,12 @@ fn run_all(runs: &[Planned], parallel: usize) -> Vec<Row> {
 /// An unreadable recording, an output folder that cannot be written, or no run planned (bad
 /// input). Failed runs are rows.
 pub fn run(config: &CompareConfig) -> anyhow::Result<Comparison> {
-    let recording = crate::io::euroc::read_euroc(&config.input, &Default::default())
-        .map_err(|e| crate::error::bad_input(&e.path, &e.kind))?;
+    let (recording, _) = crate::io::read_recording(
+        &config.input,
+        &crate::io::bag::BagTopics::default(),
+        crate::rig::Medium::Air,
+    )
+    .map_err(|e| crate::error::bad_input(&e.path, &e.kind))?;
     let runs = plan(config, recording.cameras.len());
     if runs.is_empty() {
         return Err(crate::error::bad_argument(

@@ -74,7 +74,7 @@ use parry3d::shape::TriMesh;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::io::euroc::{EurocError, ImageEntry, ReadOptions, read_euroc, read_image};
+use crate::io::euroc::{EurocError, ImageEntry, ReadOptions, read_euroc};
 use crate::io::ply::{PlyMesh, read_mesh_ply};
 use crate::io::tum::{StampedPose, TumError, read_tum};
 use crate::rig::{CalibError, Calibration, Camera};
@@ -470,7 +470,7 @@ pub fn study_frames(
     let extracted: Vec<(usize, Vec<OrbFeature>, (u32, u32))> = needed
         .par_iter()
         .map(|&i| {
-            let image = read_image(&frames[i].path)?;
+            let image = frames[i].source.read()?;
             let gray = enhance(&image).to_luma8();
             let size = gray.dimensions();
             Ok((i, orb_features(&gray, &params.orb)?, size))
@@ -480,7 +480,7 @@ pub fn study_frames(
         && *size != (truth.camera.width, truth.camera.height)
     {
         return Err(StudyError::BadTruth {
-            path: frames[*i].path.clone(),
+            path: frames[*i].source.path().to_path_buf(),
             problem: format!(
                 "the image is {}x{}, the calibrated camera {}x{}",
                 size.0, size.1, truth.camera.width, truth.camera.height
@@ -724,8 +724,8 @@ mod tests {
         let recording = read_euroc(dive.path(), &ReadOptions::default()).unwrap();
         let entries = &recording.cameras[0].entries;
         let (ka, kb) = (0, 8);
-        let ia = read_image(&entries[ka].path).unwrap().to_luma8();
-        let ib = read_image(&entries[kb].path).unwrap().to_luma8();
+        let ia = entries[ka].source.read().unwrap().to_luma8();
+        let ib = entries[kb].source.read().unwrap().to_luma8();
         let pa = truth.pose_at(entries[ka].t_ns).unwrap();
         let pb = truth.pose_at(entries[kb].t_ns).unwrap();
         let (mut at, mut beside, mut n) = (0.0, 0.0, 0);
@@ -771,8 +771,8 @@ mod tests {
     ) -> (f64, f64, f64, usize) {
         let recording = read_euroc(dive, &ReadOptions::default()).unwrap();
         let entries = &recording.cameras[0].entries;
-        let ia = read_image(&entries[ka].path).unwrap().to_luma8();
-        let ib = read_image(&entries[kb].path).unwrap().to_luma8();
+        let ia = entries[ka].source.read().unwrap().to_luma8();
+        let ib = entries[kb].source.read().unwrap().to_luma8();
         let pa = truth.pose_at(entries[ka].t_ns).unwrap();
         let pb = truth.pose_at(entries[kb].t_ns).unwrap();
         let s = 4_i64;

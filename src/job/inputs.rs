@@ -7,6 +7,7 @@ use super::JobConfig;
 use crate::error::{bad_argument, bad_input};
 use crate::imu::{BiasParams, InertialAid, InertialData};
 use crate::io::euroc::{EurocRecording, ReadOptions, SyncedFrame, read_euroc};
+use crate::io::read_recording;
 use crate::io::tum::{StampedPose, read_tum};
 use crate::rig::Calibration;
 use crate::rig::rigfile::Mode;
@@ -38,15 +39,27 @@ pub struct Inputs {
 /// Bad input: an unreadable recording, calibration or ground truth, a mode the cameras do not
 /// allow, no synchronised frames.
 pub fn read(config: &JobConfig) -> anyhow::Result<Inputs> {
-    let recording = read_euroc(&config.input, &ReadOptions::default())
-        .map_err(|e| bad_input(&e.path, &e.kind))?;
+    let (recording, calibration_problem) =
+        read_recording(&config.input, &config.topics, ReadOptions::default().medium)
+            .map_err(|e| bad_input(&e.path, &e.kind))?;
+    if recording.cameras.is_empty() {
+        return Err(bad_input(
+            &config.input,
+            "no camera images in the recording (a bag needs sensor_msgs/msg/Image or CompressedImage topics)",
+        ));
+    }
     let calib = match &config.calib {
+        Some(path) if path.is_dir() => read_euroc(path, &ReadOptions::default())
+            .map_err(|e| bad_input(&e.path, &e.kind))?
+            .calibration
+            .ok_or_else(|| bad_input(path, "no sensor.yaml calibration in the recording"))?,
         Some(path) => Calibration::from_file(path).map_err(|e| bad_input(path, e))?,
         None => recording.calibration.clone().ok_or_else(|| {
-            bad_input(
-                &config.input,
-                "no sensor.yaml calibration in the recording: give --calib FILE",
-            )
+            let why = match calibration_problem {
+                Some(p) => format!("no calibration in the bag ({p})"),
+                None => "no sensor.yaml calibration in the recording".to_string(),
+            };
+            bad_input(&config.input, format!("{why}: give --calib FILE"))
         })?,
     };
     let n_cams = recording.cameras.len().min(calib.cameras.len());

@@ -34,10 +34,13 @@ use crate::rig::rigfile::Mode;
 /// What to run: the flags of `process`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JobConfig {
-    /// An EuRoC/ASL folder (holding `mav0/`, or `mav0/` itself).
+    /// An EuRoC/ASL folder (holding `mav0/`, or `mav0/` itself), or a ROS 2 bag (an `.mcap`
+    /// file or a rosbag2 folder).
     pub input: PathBuf,
     /// Output folder.
     pub out: PathBuf,
+    /// A bag's topics (the defaults: [`crate::io::bag`]).
+    pub topics: crate::io::bag::BagTopics,
     /// Calibration to use instead of the recording's `sensor.yaml` files.
     pub calib: Option<PathBuf>,
     /// Processing mode (`None`: what the cameras allow).
@@ -60,6 +63,7 @@ impl JobConfig {
         Self {
             input: input.into(),
             out: out.into(),
+            topics: crate::io::bag::BagTopics::default(),
             calib: None,
             mode: None,
             max_disp: None,

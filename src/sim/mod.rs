@@ -85,6 +85,20 @@ use render::{Lamp, Scene, Sensor, Water};
 /// Time stamp of the first frame (2023-11-14T22:13:20Z), like EuRoC's absolute stamps.
 pub const T0_NS: i64 = 1_700_000_000_000_000_000;
 
+/// How a dive is written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DiveFormat {
+    /// An EuRoC/ASL folder (`mav0/`).
+    #[default]
+    Euroc,
+    /// A ROS 2 bag, `dive.mcap` (see [`crate::io::bag::write_bag`]).
+    Mcap,
+}
+
+/// The bag's name inside a dive folder written as MCAP.
+pub const DIVE_BAG: &str = "dive.mcap";
+
 /// Water presets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -185,6 +199,8 @@ pub struct SimParams {
     /// Scale of the IMU's initial gyro and accelerometer biases (1: the simulator's default,
     /// see [`imu::simulate_inertial`]; 0: none). The same seed draws the same biases, scaled.
     pub imu_bias_scale: f64,
+    /// How the dive is written.
+    pub format: DiveFormat,
 }
 
 impl SimParams {
@@ -280,6 +296,7 @@ impl Default for SimParams {
             jolts: Vec::new(),
             markers: None,
             imu_bias_scale: 1.0,
+            format: DiveFormat::Euroc,
         }
     }
 }
@@ -312,6 +329,8 @@ pub enum SimError {
     },
     #[error("{path}: cannot encode image: {message}")]
     Encode { path: PathBuf, message: String },
+    #[error("{0}")]
+    Bag(#[from] crate::io::euroc::EurocError),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
@@ -713,7 +732,12 @@ pub fn simulate(
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
     }
-    let result = write_dive(rig, params, fps, &world, &tmp, progress);
+    let result = write_dive(rig, params, fps, &world, &tmp, progress).and_then(|report| {
+        if params.format == DiveFormat::Mcap {
+            as_bag(rig, &tmp)?;
+        }
+        Ok(report)
+    });
     let report = match result {
         Ok(report) => report,
         Err(e) => {
@@ -721,7 +745,17 @@ pub fn simulate(
             return Err(e);
         }
     };
-    // Move into place: replace what an earlier run left under the same names.
+    // Move into place: replace what an earlier run left under the same names, and the other
+    // format's recording (so that `out` holds one).
+    let other = match params.format {
+        DiveFormat::Euroc => out.join(DIVE_BAG),
+        DiveFormat::Mcap => out.join("mav0"),
+    };
+    if other.is_dir() {
+        std::fs::remove_dir_all(&other).map_err(io_err(&other))?;
+    } else if other.is_file() {
+        std::fs::remove_file(&other).map_err(io_err(&other))?;
+    }
     for entry in std::fs::read_dir(&tmp).map_err(io_err(&tmp))? {
         let entry = entry.map_err(io_err(&tmp))?;
         let target = out.join(entry.file_name());
@@ -735,6 +769,19 @@ pub fn simulate(
         wall_s: wall.elapsed().as_secs_f64(),
         ..report
     })
+}
+
+/// Turn the EuRoC folder written in `dir` into `dir/dive.mcap` (and remove `dir/mav0`).
+fn as_bag(rig: &Rig, dir: &Path) -> Result<(), SimError> {
+    let rec = crate::io::euroc::read_euroc(dir, &crate::io::euroc::ReadOptions::default())?;
+    crate::io::bag::write_bag(
+        &rec,
+        &rig.calib,
+        &dir.join(DIVE_BAG),
+        crate::io::bag::BagWriteOptions::default(),
+    )?;
+    let mav0 = dir.join("mav0");
+    std::fs::remove_dir_all(&mav0).map_err(io_err(&mav0))
 }
 
 fn encode_png(image: &image::DynamicImage, path: &Path) -> Result<(), SimError> {

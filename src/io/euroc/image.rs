@@ -30,7 +30,8 @@ impl PixelEncoding {
         }
     }
 
-    fn from_color(color: ColorType) -> Option<Self> {
+    /// The encoding of `color`, when reefmap reads it.
+    pub fn from_color(color: ColorType) -> Option<Self> {
         match color {
             ColorType::L8 => Some(Self::Mono8),
             ColorType::L16 => Some(Self::Mono16),

@@ -129,8 +129,53 @@ impl CameraStream {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ImageEntry {
     pub t_ns: i64,
-    /// The image file (`<camera folder>/data/<filename>`).
-    pub path: PathBuf,
+    pub source: ImageSource,
+}
+
+/// Where an image lies: a file (`<camera folder>/data/<filename>`), or a message in a bag.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ImageSource {
+    File(PathBuf),
+    Bag(crate::io::bag::BagImage),
+}
+
+impl ImageSource {
+    /// Decode it (see [`read_image`] and [`crate::io::bag::BagImage::read`]).
+    ///
+    /// # Errors
+    /// The file or message cannot be read or decoded, named with the file.
+    pub fn read(&self) -> Result<::image::DynamicImage, EurocError> {
+        match self {
+            Self::File(path) => read_image(path),
+            Self::Bag(b) => b.read(),
+        }
+    }
+
+    /// The image file, or the bag file that holds the message.
+    pub fn path(&self) -> &Path {
+        match self {
+            Self::File(path) => path,
+            Self::Bag(b) => b.path(),
+        }
+    }
+
+    /// A name for files made from it: the file's stem, or `t_ns` for a bag's message.
+    pub fn stem(&self, t_ns: i64) -> String {
+        match self {
+            Self::File(path) => path
+                .file_stem()
+                .map_or_else(|| t_ns.to_string(), |s| s.to_string_lossy().into_owned()),
+            Self::Bag(_) => t_ns.to_string(),
+        }
+    }
+
+    /// Ordering key of the bag's reader (file, message), `None` for a file.
+    fn bag_position(&self) -> Option<(usize, u64)> {
+        match self {
+            Self::File(_) => None,
+            Self::Bag(b) => Some((b.file, b.ordinal)),
+        }
+    }
 }
 
 /// `imu0/`: 6-DOF samples.
@@ -261,6 +306,9 @@ pub enum EurocErrorKind {
     },
     #[error("unsupported pixel format {color} (supported: mono8, mono16, rgb8, rgba8)")]
     UnsupportedPixels { color: String },
+    /// A ROS 2 bag's problem (see [`crate::io::bag`]).
+    #[error("{problem}")]
+    Bag { problem: String },
 }
 
 impl EurocError {

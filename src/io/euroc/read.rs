@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use super::csv::rows;
 use super::{
     CameraStream, EurocError, EurocErrorKind, EurocRecording, GROUND_TRUTH_FOLDERS,
-    GroundTruthState, GroundTruthStream, IMU_FOLDER, ImageEntry, ImuSample, ImuStream,
+    GroundTruthState, GroundTruthStream, IMU_FOLDER, ImageEntry, ImageSource, ImuSample, ImuStream,
     ORIENTATION_FOLDER, OrientationSample, OrientationStream, ReadOptions,
 };
 use crate::rig::euroc_yaml::{SensorYaml, read_sensor_yaml};
@@ -214,7 +214,10 @@ fn read_camera(folder: &SensorFolder) -> Result<CameraStream, EurocError> {
             on_disk.contains(std::ffi::OsStr::new(filename))
         };
         if exists {
-            entries.push(ImageEntry { t_ns, path });
+            entries.push(ImageEntry {
+                t_ns,
+                source: ImageSource::File(path),
+            });
         }
     }
     Ok(CameraStream {

@@ -7,24 +7,21 @@
 //! reference image matches. EuRoC stamps a stereo pair with equal times, so the default
 //! tolerance of 1 ms only absorbs writers that round. The frame's time is cam0's.
 
-use std::path::PathBuf;
-
 use image::DynamicImage;
 
-use super::image::read_image;
-use super::{CameraStream, EurocError};
+use super::{CameraStream, EurocError, ImageSource};
 
 /// Default tolerance of [`synchronise`]: 1 ms.
 pub const DEFAULT_SYNC_TOLERANCE_NS: i64 = 1_000_000;
 
-/// One synchronised frame, not decoded: one image path per camera, in camera order.
+/// One synchronised frame, not decoded: one image source per camera, in camera order.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SyncedFrame {
     /// cam0's timestamp.
     pub t_ns: i64,
     /// Each camera's timestamp, in camera order (equal to `t_ns` within the tolerance).
     pub camera_t_ns: Vec<i64>,
-    pub paths: Vec<PathBuf>,
+    pub images: Vec<ImageSource>,
 }
 
 impl SyncedFrame {
@@ -33,14 +30,16 @@ impl SyncedFrame {
     /// # Errors
     /// The first image that cannot be read (see [`read_image`]).
     pub fn load(&self) -> Result<Frame, EurocError> {
-        let images = self
-            .paths
-            .iter()
-            .map(|p| read_image(p))
-            .collect::<Result<Vec<_>, _>>()?;
+        // A bag's images in the order they lie in the file, so that its reader moves forward.
+        let mut order: Vec<usize> = (0..self.images.len()).collect();
+        order.sort_by_key(|&i| self.images[i].bag_position());
+        let mut images: Vec<Option<DynamicImage>> = vec![None; self.images.len()];
+        for i in order {
+            images[i] = Some(self.images[i].read()?);
+        }
         Ok(Frame {
             t_ns: self.t_ns,
-            images,
+            images: images.into_iter().flatten().collect(),
         })
     }
 }
@@ -82,22 +81,22 @@ pub fn synchronise(cameras: &[CameraStream], tolerance_ns: i64) -> Vec<SyncedFra
             }
         }
         let mut camera_t_ns = vec![t];
-        let mut paths = vec![entry.path.clone()];
+        let mut images = vec![entry.source.clone()];
         for (k, &i) in chosen.iter().enumerate() {
             camera_t_ns.push(others[k].entries[i].t_ns);
-            paths.push(others[k].entries[i].path.clone());
+            images.push(others[k].entries[i].source.clone());
             next[k] = i + 1;
         }
         frames.push(SyncedFrame {
             t_ns: t,
             camera_t_ns,
-            paths,
+            images,
         });
     }
     frames
 }
 
-/// Iterator over decoded synchronised frames; holds only the paths, decodes on `next`.
+/// Iterator over decoded synchronised frames; holds only the sources, decodes on `next`.
 #[derive(Debug, Clone)]
 pub struct Frames {
     frames: std::vec::IntoIter<SyncedFrame>,
@@ -127,6 +126,8 @@ impl ExactSizeIterator for Frames {}
 
 #[cfg(test)]
 mod tests {
+    use std::path::PathBuf;
+
     use super::*;
     use crate::io::euroc::ImageEntry;
 
@@ -138,7 +139,7 @@ mod tests {
                 .iter()
                 .map(|&t| ImageEntry {
                     t_ns: t,
-                    path: PathBuf::from(format!("{name}/{t}.png")),
+                    source: ImageSource::File(PathBuf::from(format!("{name}/{t}.png"))),
                 })
                 .collect(),
             listed_rows: stamps.len(),
@@ -155,7 +156,7 @@ mod tests {
         let f = synchronise(&cams, 0);
         let t: Vec<i64> = f.iter().map(|f| f.t_ns).collect();
         assert_eq!(t, [0, 100, 150]);
-        assert_eq!(f[1].paths[1], PathBuf::from("cam1/100.png"));
+        assert_eq!(f[1].images[1].path(), PathBuf::from("cam1/100.png"));
     }
 
     #[test]
