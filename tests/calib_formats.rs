@@ -239,3 +239,129 @@ fn process_takes_a_kalibr_camchain_as_calibration() {
         assert!(t < 1e-6 && r < 1e-6, "{t} m, {r} rad");
     }
 }
+
+#[test]
+fn inspect_exports_a_recordings_calibration_and_every_format_reads_it_back() {
+    use reefmap::io::calib_files::{CalibFormat, load_calibration};
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive");
+    simulate(&dive, &["--seconds", "0.3", "--fps", "10"]);
+    let truth = Calibration::from_file(&dive.join("calib.yaml")).unwrap();
+    // The folder itself reads as its sensor.yaml files (EuRoC keeps no medium: air).
+    let folder = load_calibration(&dive, CalibFormat::Auto).unwrap();
+    assert_eq!(folder.cameras.len(), 3);
+    for (f, t) in folder.cameras.iter().zip(&truth.cameras) {
+        assert_eq!(f.camera, t.camera);
+        let (dt, dr) = pose_gap(&f.body_from_cam, &t.body_from_cam);
+        assert!(dt < 1e-12 && dr < 1e-12);
+    }
+    let inspect = |file: &Path, format: &str| {
+        let o = common::reefmap(&[
+            "inspect",
+            dive.to_str().unwrap(),
+            "--export-calib",
+            file.to_str().unwrap(),
+            "--export-format",
+            format,
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    // reefmap's file: the same numbers (extrinsics stored as matrices, back as quaternions to
+    // the last bit), and exported again the same bytes.
+    let own = dir.path().join("rig.yaml");
+    inspect(&own, "reefmap");
+    let back = load_calibration(&own, CalibFormat::Reefmap).unwrap();
+    assert_eq!(back, load_calibration(&own, CalibFormat::Auto).unwrap());
+    assert_eq!((back.medium, &back.imu), (folder.medium, &folder.imu));
+    for (a, b) in back.cameras.iter().zip(&folder.cameras) {
+        assert_eq!((&a.camera, a.rate_hz), (&b.camera, b.rate_hz));
+        let (dt, dr) = pose_gap(&a.body_from_cam, &b.body_from_cam);
+        assert!(dt < 1e-15 && dr < 1e-15, "{dt} m {dr} rad");
+    }
+    let again = dir.path().join("rig-again.yaml");
+    reefmap::io::calib_files::export_calibration(
+        &back,
+        &again,
+        reefmap::io::calib_files::ExportFormat::Reefmap,
+    )
+    .unwrap();
+    // A second round: everything but the rotations' last bits (a matrix in the file, a
+    // quaternion in memory) is the same.
+    let twice = load_calibration(&again, CalibFormat::Reefmap).unwrap();
+    for (a, b) in twice.cameras.iter().zip(&back.cameras) {
+        assert_eq!(a.camera, b.camera);
+        let (dt, dr) = pose_gap(&a.body_from_cam, &b.body_from_cam);
+        assert!(dt == 0.0 && dr < 1e-15, "{dt} m {dr} rad");
+    }
+    // Kalibr's camchain and imu.yaml: the same rig to the last bits of the chained poses.
+    let camchain = dir.path().join("rig-camchain-imucam.yaml");
+    inspect(&camchain, "kalibr");
+    assert!(dir.path().join("rig-imu.yaml").is_file());
+    for format in [CalibFormat::Auto, CalibFormat::Kalibr] {
+        let k = load_calibration(&camchain, format).unwrap();
+        assert_eq!(k.cameras.len(), 3);
+        for (a, b) in k.cameras.iter().zip(&folder.cameras) {
+            assert_eq!(a.camera, b.camera);
+            let (dt, dr) = pose_gap(&a.body_from_cam, &b.body_from_cam);
+            assert!(dt < 1e-12 && dr < 1e-12, "{dt} m {dr} rad");
+        }
+        let (i, j) = (k.imu.as_ref().unwrap(), folder.imu.as_ref().unwrap());
+        assert_eq!((i.rate_hz, i.noise), (j.rate_hz, j.noise));
+    }
+    let k = load_calibration(&camchain, CalibFormat::Kalibr).unwrap();
+    let again = dir.path().join("again-camchain-imucam.yaml");
+    reefmap::io::calib_files::export_calibration(
+        &k,
+        &again,
+        reefmap::io::calib_files::ExportFormat::Kalibr,
+    )
+    .unwrap();
+    // Kalibr's imu.yaml holds no rotation: the same bytes.
+    assert_eq!(
+        std::fs::read(dir.path().join("rig-imu.yaml")).unwrap(),
+        std::fs::read(dir.path().join("again-imu.yaml")).unwrap()
+    );
+    // A Kalibr export with an IMU under another name is refused, naming the rule.
+    let o = common::reefmap(&[
+        "inspect",
+        dive.to_str().unwrap(),
+        "--export-calib",
+        dir.path().join("rig.kalibr.yaml").to_str().unwrap(),
+        "--export-format",
+        "kalibr",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("camchain-imucam"), "{err}");
+    // One camera's EuRoC sensor.yaml reads as a one-camera rig, detected or named.
+    let cam0 = dive.join("mav0/cam0/sensor.yaml");
+    for format in [CalibFormat::Auto, CalibFormat::Euroc] {
+        let c = load_calibration(&cam0, format).unwrap();
+        assert_eq!(c.cameras.len(), 1);
+        assert_eq!(c.cameras[0].camera, folder.cameras[0].camera);
+    }
+    // A format named wrongly is one line naming the file.
+    for (file, format) in [
+        (&own, CalibFormat::Kalibr),
+        (&camchain, CalibFormat::Opencv),
+        (&cam0, CalibFormat::Reefmap),
+    ] {
+        let e = load_calibration(file, format).unwrap_err().to_string();
+        assert!(e.contains(file.to_str().unwrap()), "{e}");
+        assert_eq!(e.lines().count(), 1, "{e}");
+    }
+    // `process --calib-format` takes the named format.
+    let out = dir.path().join("out");
+    process_json(
+        &dive,
+        &out,
+        &[
+            "--calib",
+            camchain.to_str().unwrap(),
+            "--calib-format",
+            "kalibr",
+            "--quiet",
+        ],
+    );
+}

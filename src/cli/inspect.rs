@@ -21,6 +21,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::cli::bad_input;
+use crate::io::calib_files::ExportFormat;
 use crate::io::euroc::{
     DEFAULT_SYNC_TOLERANCE_NS, EurocError, ReadOptions, probe_image, read_euroc,
 };
@@ -41,6 +42,34 @@ pub struct Args {
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Write the recording's calibration (its `sensor.yaml` files, or a bag's `camera_info`
+    /// and `/tf_static`) to this file.
+    #[arg(long, value_name = "FILE")]
+    pub export_calib: Option<PathBuf>,
+    /// The format of `--export-calib`: reefmap's file, or a Kalibr camchain (with an IMU,
+    /// name it `PREFIX-camchain-imucam.yaml`: `PREFIX-imu.yaml` is written beside it).
+    #[arg(long, value_enum, default_value_t = ExportFormat::Reefmap)]
+    pub export_format: ExportFormat,
+}
+
+impl Args {
+    /// Write the calibration `--export-calib` asks for.
+    fn export(&self, calib: Option<&Calibration>, why_none: Option<&str>) -> anyhow::Result<()> {
+        let Some(path) = &self.export_calib else {
+            return Ok(());
+        };
+        let calib = calib.ok_or_else(|| {
+            bad_input(
+                &self.input,
+                format!(
+                    "--export-calib: the recording carries no calibration{}",
+                    why_none.map(|w| format!(" ({w})")).unwrap_or_default()
+                ),
+            )
+        })?;
+        crate::io::calib_files::export_calibration(calib, path, self.export_format)?;
+        Ok(())
+    }
 }
 
 impl Args {
@@ -52,8 +81,9 @@ impl Args {
     pub fn run(&self) -> anyhow::Result<()> {
         let started = Instant::now();
         if crate::io::bag::is_bag(&self.input) {
-            let report = super::inspect_bag::inspect_bag(&self.input)
+            let (report, calib) = super::inspect_bag::inspect_bag(&self.input)
                 .map_err(|e| bad_input(&e.path, &e.kind))?;
+            self.export(calib.as_ref(), report.calibration_problem.as_deref())?;
             let report = super::inspect_bag::BagReport {
                 timings: Timings {
                     total_ms: started.elapsed().as_secs_f64() * 1e3,
@@ -70,7 +100,11 @@ impl Args {
             out.flush()?;
             return Ok(());
         }
-        let report = inspect(&self.input).map_err(|e| bad_input(&e.path, &e.kind))?;
+        let (report, calib) = inspect(&self.input).map_err(|e| bad_input(&e.path, &e.kind))?;
+        self.export(
+            calib.as_ref(),
+            Some("no sensor.yaml in every camera folder"),
+        )?;
         let report = Report {
             timings: Timings {
                 total_ms: started.elapsed().as_secs_f64() * 1e3,
@@ -279,7 +313,7 @@ fn stream_report(
 ///
 /// # Errors
 /// The reader's error, or the first image whose header cannot be read.
-pub fn inspect(input: &Path) -> Result<Report, EurocError> {
+pub fn inspect(input: &Path) -> Result<(Report, Option<Calibration>), EurocError> {
     let rec = read_euroc(input, &ReadOptions::default())?;
     let mut streams = Vec::new();
     let mut gaps = Vec::new();
@@ -373,18 +407,21 @@ pub fn inspect(input: &Path) -> Result<Report, EurocError> {
         ));
     }
 
-    Ok(Report {
-        input: input.display().to_string(),
-        format: "euroc",
-        root: rec.root.display().to_string(),
-        streams,
-        gaps,
-        synchronised_frames: rec.synchronised(DEFAULT_SYNC_TOLERANCE_NS).len(),
-        sync_tolerance_ms: DEFAULT_SYNC_TOLERANCE_NS as f64 * 1e-6,
-        calibration: rec.calibration.as_ref().map(calibration_report),
-        warnings,
-        timings: Timings { total_ms: 0.0 },
-    })
+    Ok((
+        Report {
+            input: input.display().to_string(),
+            format: "euroc",
+            root: rec.root.display().to_string(),
+            streams,
+            gaps,
+            synchronised_frames: rec.synchronised(DEFAULT_SYNC_TOLERANCE_NS).len(),
+            sync_tolerance_ms: DEFAULT_SYNC_TOLERANCE_NS as f64 * 1e-6,
+            calibration: rec.calibration.as_ref().map(calibration_report),
+            warnings,
+            timings: Timings { total_ms: 0.0 },
+        },
+        rec.calibration,
+    ))
 }
 
 pub(crate) fn calibration_report(calib: &Calibration) -> CalibrationReport {

@@ -14,7 +14,7 @@ use serde::Serialize;
 use super::inspect::{CalibrationReport, GapReport, Timings, calibration_report};
 use crate::io::bag::{BagTopics, TopicReport, msgs, read_bag};
 use crate::io::euroc::{DEFAULT_SYNC_TOLERANCE_NS, EurocError};
-use crate::rig::Medium;
+use crate::rig::{Calibration, Medium};
 
 /// The `--json` object of a bag.
 #[derive(Debug, Clone, Serialize)]
@@ -62,7 +62,7 @@ fn kind(type_name: &str) -> &'static str {
 ///
 /// # Errors
 /// The reader's error; a bag without image messages.
-pub fn inspect_bag(input: &Path) -> Result<BagReport, EurocError> {
+pub fn inspect_bag(input: &Path) -> Result<(BagReport, Option<Calibration>), EurocError> {
     let bag = read_bag(input, &BagTopics::default(), Medium::Air)?;
     let mut warnings = Vec::new();
     let mut gaps = Vec::new();
@@ -133,7 +133,7 @@ pub fn inspect_bag(input: &Path) -> Result<BagReport, EurocError> {
             _ => None,
         })
         .collect();
-    Ok(BagReport {
+    let report = BagReport {
         input: input.display().to_string(),
         format: "mcap",
         files: bag.files.iter().map(|f| f.display().to_string()).collect(),
@@ -148,7 +148,8 @@ pub fn inspect_bag(input: &Path) -> Result<BagReport, EurocError> {
         calibration_problem: bag.calibration_problem,
         warnings,
         timings: Timings { total_ms: 0.0 },
-    })
+    };
+    Ok((report, bag.recording.calibration))
 }
 
 /// The human-readable report.

@@ -9,6 +9,7 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use crate::enhance::Method;
+use crate::io::calib_files::CalibFormat;
 use crate::job::{JobConfig, Observer};
 use crate::odometry::FrameStatus;
 use crate::rig::rigfile::Mode;
@@ -22,10 +23,13 @@ pub struct Args {
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
-    /// Calibration to use instead of the recording's own: a reefmap, Kalibr, OpenCV or ROS
-    /// CameraInfo file, or an EuRoC/ASL folder (its `sensor.yaml` files).
+    /// Calibration to use instead of the recording's own: a reefmap, Kalibr, OpenCV, ROS
+    /// CameraInfo or EuRoC `sensor.yaml` file, or an EuRoC/ASL folder (its `sensor.yaml` files).
     #[arg(long)]
     pub calib: Option<PathBuf>,
+    /// The format of `--calib` (default: detected).
+    #[arg(long, value_enum, default_value_t = CalibFormat::Auto)]
+    pub calib_format: CalibFormat,
     /// Processing mode (default: what the cameras allow).
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
@@ -90,6 +94,7 @@ impl Args {
                 ground_truth: self.gt_topic.clone(),
             },
             calib: self.calib.clone(),
+            calib_format: self.calib_format,
             mode: self.mode,
             max_disp: self.max_disp,
             enhance: self.enhance,

@@ -3,6 +3,7 @@
 
 pub mod atomic;
 pub mod bag;
+pub mod calib_files;
 pub mod euroc;
 pub mod obj;
 pub mod pfm;

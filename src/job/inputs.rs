@@ -6,7 +6,8 @@ use nalgebra::Isometry3;
 use super::JobConfig;
 use crate::error::{bad_argument, bad_input};
 use crate::imu::{BiasParams, InertialAid, InertialData};
-use crate::io::euroc::{EurocRecording, ReadOptions, SyncedFrame, read_euroc};
+use crate::io::calib_files::load_calibration;
+use crate::io::euroc::{EurocRecording, ReadOptions, SyncedFrame};
 use crate::io::read_recording;
 use crate::io::tum::{StampedPose, read_tum};
 use crate::rig::Calibration;
@@ -49,11 +50,7 @@ pub fn read(config: &JobConfig) -> anyhow::Result<Inputs> {
         ));
     }
     let calib = match &config.calib {
-        Some(path) if path.is_dir() => read_euroc(path, &ReadOptions::default())
-            .map_err(|e| bad_input(&e.path, &e.kind))?
-            .calibration
-            .ok_or_else(|| bad_input(path, "no sensor.yaml calibration in the recording"))?,
-        Some(path) => Calibration::from_file(path).map_err(|e| bad_input(path, e))?,
+        Some(path) => load_calibration(path, config.calib_format)?,
         None => recording.calibration.clone().ok_or_else(|| {
             let why = match calibration_problem {
                 Some(p) => format!("no calibration in the bag ({p})"),

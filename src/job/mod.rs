@@ -41,8 +41,11 @@ pub struct JobConfig {
     pub out: PathBuf,
     /// A bag's topics (the defaults: [`crate::io::bag`]).
     pub topics: crate::io::bag::BagTopics,
-    /// Calibration to use instead of the recording's `sensor.yaml` files.
+    /// Calibration to use instead of the recording's own (a file in any format
+    /// [`crate::io::calib_files`] reads, or an EuRoC folder).
     pub calib: Option<PathBuf>,
+    /// The format of `calib`.
+    pub calib_format: crate::io::calib_files::CalibFormat,
     /// Processing mode (`None`: what the cameras allow).
     pub mode: Option<Mode>,
     /// Largest disparity searched (rectified pixels; `None`: from the calibration).
@@ -65,6 +68,7 @@ impl JobConfig {
             out: out.into(),
             topics: crate::io::bag::BagTopics::default(),
             calib: None,
+            calib_format: crate::io::calib_files::CalibFormat::Auto,
             mode: None,
             max_disp: None,
             enhance: Method::None,
