@@ -11,6 +11,7 @@
 //! 3. `map`: the map's sampling and carving policy, and the final map (carve, prune, cloud,
 //!    octree, mesh).
 //! 4. `outputs`: the trajectories, `frames.csv`, the errors against the truth and the summary.
+//! 5. [`viz`]: `viz.mcap`, the run for Foxglove.
 //!
 //! Errors follow [`crate::error`]: bad input is a [`crate::error::BadInput`] in the chain.
 
@@ -19,6 +20,7 @@ mod map;
 mod mono;
 mod outputs;
 mod stages;
+pub mod viz;
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -186,10 +188,13 @@ pub struct ProcessMs {
     pub odometry: StageMs,
     pub map: f64,
     pub mesh: f64,
+    /// Writing `viz.mcap`.
+    pub viz: f64,
 }
 
 /// Run the job: every output in `config.out` (`trajectory.tum`, `trajectory_cam0.tum`,
-/// `frames.csv`, `cloud.ply`, `map.octree`, `mesh.ply`, `summary.json`), and the summary.
+/// `frames.csv`, `cloud.ply`, `map.octree`, `mesh.ply`, `viz.mcap`, `summary.json`), and the
+/// summary.
 ///
 /// # Errors
 /// Bad input (a [`crate::error::BadInput`] in the chain: an unreadable recording or
@@ -238,6 +243,15 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
     outputs::write_odometry(&config.out, &vo.body_poses, &vo.statuses, &inputs.calib)?;
     let map = map::finish(ran.octree, &ran.rays, &config.out)?;
     let errors = outputs::score(&inputs, &vo, &map)?;
+    let t_viz = Instant::now();
+    viz::write_viz(
+        &config.out,
+        &vo.body_poses,
+        &vo.statuses,
+        &inputs.frames,
+        &inputs.calib,
+    )?;
+    let viz_ms = t_viz.elapsed().as_secs_f64() * 1e3;
     let wall_s = wall.elapsed().as_secs_f64();
     let n = vo.body_poses.len();
     let frames = &inputs.frames;
@@ -281,6 +295,7 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
             odometry: vo.stage_ms,
             map: ran.map_ms + map.ms,
             mesh: map.mesh_ms,
+            viz: viz_ms,
         },
         ate: errors.ate,
         surface_error_mean_m: errors.cloud.map(|e| e.mean_m),

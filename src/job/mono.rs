@@ -47,6 +47,15 @@ pub(super) fn run(
         .collect();
     write_cloud_ply(&config.out.join("cloud.ply"), &positions, None, None)?;
     let map_ms = t_map.elapsed().as_secs_f64() * 1e3;
+    let t_viz = Instant::now();
+    super::viz::write_viz(
+        &config.out,
+        &vo.body_poses,
+        &vo.statuses,
+        &inputs.frames,
+        &inputs.calib,
+    )?;
+    let viz_ms = t_viz.elapsed().as_secs_f64() * 1e3;
     let ate = inputs
         .truth
         .as_ref()
@@ -91,6 +100,7 @@ pub(super) fn run(
             odometry: vo.stage_ms,
             map: map_ms,
             mesh: 0.0,
+            viz: viz_ms,
         },
         ate,
         surface_error_mean_m: None,

@@ -1,0 +1,387 @@
+//! `viz.mcap`: a run to open in Foxglove. Foxglove's own schemas (`foxglove.*`), JSON-encoded
+//! with their JSON Schemas (bytes as base64, times as `{sec, nsec}`), which Foxglove reads as
+//! it reads its protobuf ones; zstd chunks.
+//!
+//! Topics:
+//! - `/tf` (`foxglove.FrameTransform`): `world` -> `body` at every frame, and `body` -> `camN`
+//!   once at the first;
+//! - `/trajectory` (`foxglove.PosesInFrame`): the body's path so far, at every keyframe and at
+//!   the last frame (the adjusted poses the run wrote, not the ones it had at that frame);
+//! - `/cloud` (`foxglove.PointCloud`): the fused cloud at the last frame, `x y z` float32;
+//! - `/mesh` (`foxglove.SceneUpdate`): the mesh as one triangle list at the last frame;
+//! - `/camera/keyframe` (`foxglove.CompressedImage`): cam0's image (JPEG) at every keyframe;
+//! - `/status` (`reefmap.FrameStatus`, JSON): each frame's tracks, correspondences, inliers,
+//!   whether it was lost, its pose source and whether it is a keyframe.
+
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::Path;
+
+use base64::Engine as _;
+use nalgebra::{Isometry3, Vector3};
+use serde_json::{Value, json};
+
+use crate::io::euroc::SyncedFrame;
+use crate::io::ply::{read_cloud_ply, read_mesh_ply};
+use crate::io::tum::StampedPose;
+use crate::odometry::FrameStatus;
+use crate::rig::Calibration;
+
+/// The file's name in the output folder.
+pub const VIZ_FILE: &str = "viz.mcap";
+
+/// What [`write_viz`] wrote.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct VizReport {
+    pub messages: u64,
+    pub keyframe_images: usize,
+}
+
+const TIME: &str = r#"{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}}"#;
+const VECTOR3: &str = r#"{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}}"#;
+const QUATERNION: &str = r#"{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}"#;
+
+fn pose_schema() -> String {
+    format!(
+        r#"{{"type":"object","properties":{{"position":{VECTOR3},"orientation":{QUATERNION}}}}}"#
+    )
+}
+
+/// The JSON Schema of each schema written (Foxglove's field names and types).
+fn schema(name: &str) -> String {
+    let pose = pose_schema();
+    let body = match name {
+        "foxglove.FrameTransform" => format!(
+            r#""properties":{{"timestamp":{TIME},"parent_frame_id":{{"type":"string"}},"child_frame_id":{{"type":"string"}},"translation":{VECTOR3},"rotation":{QUATERNION}}}"#
+        ),
+        "foxglove.PosesInFrame" => format!(
+            r#""properties":{{"timestamp":{TIME},"frame_id":{{"type":"string"}},"poses":{{"type":"array","items":{pose}}}}}"#
+        ),
+        "foxglove.PointCloud" => format!(
+            r#""properties":{{"timestamp":{TIME},"frame_id":{{"type":"string"}},"pose":{pose},"point_stride":{{"type":"integer","minimum":0}},"fields":{{"type":"array","items":{{"type":"object","properties":{{"name":{{"type":"string"}},"offset":{{"type":"integer","minimum":0}},"type":{{"type":"integer"}}}}}}}},"data":{{"type":"string","contentEncoding":"base64"}}}}"#
+        ),
+        "foxglove.SceneUpdate" => {
+            let color = r#"{"type":"object","properties":{"r":{"type":"number"},"g":{"type":"number"},"b":{"type":"number"},"a":{"type":"number"}}}"#;
+            let triangles = format!(
+                r#"{{"type":"array","items":{{"type":"object","properties":{{"pose":{pose},"points":{{"type":"array","items":{VECTOR3}}},"color":{color},"colors":{{"type":"array","items":{color}}},"indices":{{"type":"array","items":{{"type":"integer","minimum":0}}}}}}}}}}"#
+            );
+            let list = r#"{"type":"array","items":{"type":"object"}}"#;
+            format!(
+                r#""properties":{{"deletions":{list},"entities":{{"type":"array","items":{{"type":"object","properties":{{"timestamp":{TIME},"frame_id":{{"type":"string"}},"id":{{"type":"string"}},"lifetime":{TIME},"frame_locked":{{"type":"boolean"}},"metadata":{list},"arrows":{list},"cubes":{list},"spheres":{list},"cylinders":{list},"lines":{list},"triangles":{triangles},"texts":{list},"models":{list}}}}}}}}}"#
+            )
+        }
+        "foxglove.CompressedImage" => format!(
+            r#""properties":{{"timestamp":{TIME},"frame_id":{{"type":"string"}},"data":{{"type":"string","contentEncoding":"base64"}},"format":{{"type":"string"}}}}"#
+        ),
+        _ => r#""properties":{"t_ns":{"type":"integer"},"tracks":{"type":"integer"},"correspondences":{"type":"integer"},"inliers":{"type":"integer"},"lost":{"type":"boolean"},"source":{"type":"string"},"keyframe":{"type":"boolean"}}"#.to_string(),
+    };
+    format!(r#"{{"title":"{name}","type":"object",{body}}}"#)
+}
+
+fn time(t_ns: i64) -> Value {
+    let t = t_ns.max(0);
+    json!({"sec": t / 1_000_000_000, "nsec": t % 1_000_000_000})
+}
+
+fn vector(v: &Vector3<f64>) -> Value {
+    json!({"x": v.x, "y": v.y, "z": v.z})
+}
+
+fn pose(p: &Isometry3<f64>) -> Value {
+    let q = p.rotation;
+    json!({
+        "position": vector(&p.translation.vector),
+        "orientation": {"x": q.i, "y": q.j, "z": q.k, "w": q.w},
+    })
+}
+
+fn transform(t_ns: i64, parent: &str, child: &str, p: &Isometry3<f64>) -> Value {
+    let q = p.rotation;
+    json!({
+        "timestamp": time(t_ns),
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": vector(&p.translation.vector),
+        "rotation": {"x": q.i, "y": q.j, "z": q.k, "w": q.w},
+    })
+}
+
+struct Viz<W: std::io::Write + std::io::Seek> {
+    writer: mcap::Writer<W>,
+    channels: BTreeMap<&'static str, u16>,
+    sequence: u32,
+}
+
+impl<W: std::io::Write + std::io::Seek> Viz<W> {
+    fn channel(&mut self, topic: &'static str, schema_name: &str) -> mcap::McapResult<u16> {
+        if let Some(&id) = self.channels.get(topic) {
+            return Ok(id);
+        }
+        let schema_id =
+            self.writer
+                .add_schema(schema_name, "jsonschema", schema(schema_name).as_bytes())?;
+        let id = self
+            .writer
+            .add_channel(schema_id, topic, "json", &BTreeMap::new())?;
+        self.channels.insert(topic, id);
+        Ok(id)
+    }
+
+    fn put(
+        &mut self,
+        topic: &'static str,
+        schema_name: &str,
+        t_ns: i64,
+        msg: &Value,
+    ) -> anyhow::Result<()> {
+        let id = self.channel(topic, schema_name)?;
+        let data = serde_json::to_vec(msg)?;
+        self.sequence = self.sequence.wrapping_add(1);
+        let log_time = u64::try_from(t_ns.max(0)).unwrap_or(0);
+        self.writer.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: id,
+                sequence: self.sequence,
+                log_time,
+                publish_time: log_time,
+            },
+            &data,
+        )?;
+        Ok(())
+    }
+}
+
+/// The keyframes' cam0 images as JPEG, decoded again from the recording (`frames` in the
+/// order of `statuses`).
+fn keyframe_jpeg(frame: &SyncedFrame) -> anyhow::Result<Vec<u8>> {
+    let image = frame
+        .images
+        .first()
+        .ok_or_else(|| anyhow::anyhow!("a frame without images"))?
+        .read()
+        .map_err(|e| crate::error::bad_input(&e.path, &e.kind))?;
+    let mut bytes = Vec::new();
+    let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 85);
+    if image.color().has_color() {
+        image::DynamicImage::ImageRgb8(image.to_rgb8()).write_with_encoder(encoder)?;
+    } else {
+        image::DynamicImage::ImageLuma8(image.to_luma8()).write_with_encoder(encoder)?;
+    }
+    Ok(bytes)
+}
+
+/// Write `out/viz.mcap` from the run's poses, statuses and the `cloud.ply` / `mesh.ply` it
+/// wrote (atomically: a temporary file renamed at the end).
+///
+/// # Errors
+/// A keyframe image that cannot be read again, an output that cannot be read back, I/O.
+pub fn write_viz(
+    out: &Path,
+    body_poses: &[StampedPose],
+    statuses: &[FrameStatus],
+    frames: &[SyncedFrame],
+    calib: &Calibration,
+) -> anyhow::Result<VizReport> {
+    let path = out.join(VIZ_FILE);
+    let tmp = crate::io::atomic::temporary_path(&path);
+    let result = write_to(&tmp, out, body_poses, statuses, frames, calib);
+    match result {
+        Ok(report) => {
+            std::fs::rename(&tmp, &path).map_err(|e| crate::error::bad_input(&path, e))?;
+            Ok(report)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+fn write_to(
+    tmp: &Path,
+    out: &Path,
+    body_poses: &[StampedPose],
+    statuses: &[FrameStatus],
+    frames: &[SyncedFrame],
+    calib: &Calibration,
+) -> anyhow::Result<VizReport> {
+    let file = std::fs::File::create(tmp).map_err(|e| crate::error::bad_input(tmp, e))?;
+    let writer = mcap::WriteOptions::new()
+        .library(concat!("reefmap ", env!("CARGO_PKG_VERSION")))
+        .compression(Some(mcap::Compression::Zstd))
+        .create(BufWriter::new(file))?;
+    let mut viz = Viz {
+        writer,
+        channels: BTreeMap::new(),
+        sequence: 0,
+    };
+    let Some(first) = body_poses.first() else {
+        viz.writer.finish()?;
+        return Ok(VizReport::default());
+    };
+    for (k, c) in calib.cameras.iter().enumerate() {
+        let child = format!("cam{k}");
+        viz.put(
+            "/tf",
+            "foxglove.FrameTransform",
+            first.t_ns,
+            &transform(first.t_ns, "body", &child, &c.body_from_cam),
+        )?;
+    }
+    // Statuses in time order among the frames' messages.
+    let mut pending = statuses.iter().peekable();
+    let mut put_statuses = |viz: &mut Viz<_>, until: i64| -> anyhow::Result<()> {
+        while let Some(s) = pending.next_if(|s| s.t_ns <= until) {
+            viz.put(
+                "/status",
+                "reefmap.FrameStatus",
+                s.t_ns,
+                &json!({
+                    "t_ns": s.t_ns, "tracks": s.tracks, "correspondences": s.correspondences,
+                    "inliers": s.inliers, "lost": s.lost, "source": s.source.as_str(),
+                    "keyframe": s.keyframe,
+                }),
+            )?;
+        }
+        Ok(())
+    };
+    let keyframes: std::collections::BTreeSet<i64> = statuses
+        .iter()
+        .filter(|s| s.keyframe)
+        .map(|s| s.t_ns)
+        .collect();
+    let by_time: BTreeMap<i64, &SyncedFrame> = frames.iter().map(|f| (f.t_ns, f)).collect();
+    let mut keyframe_images = 0;
+    let last = body_poses.len() - 1;
+    for (i, p) in body_poses.iter().enumerate() {
+        put_statuses(&mut viz, p.t_ns)?;
+        viz.put(
+            "/tf",
+            "foxglove.FrameTransform",
+            p.t_ns,
+            &transform(p.t_ns, "world", "body", &p.world_from_frame),
+        )?;
+        let keyframe = keyframes.contains(&p.t_ns);
+        if keyframe || i == last {
+            let poses: Vec<Value> = body_poses[..=i]
+                .iter()
+                .map(|q| pose(&q.world_from_frame))
+                .collect();
+            viz.put(
+                "/trajectory",
+                "foxglove.PosesInFrame",
+                p.t_ns,
+                &json!({"timestamp": time(p.t_ns), "frame_id": "world", "poses": poses}),
+            )?;
+        }
+        if keyframe && let Some(frame) = by_time.get(&p.t_ns) {
+            let jpeg = keyframe_jpeg(frame)?;
+            viz.put(
+                "/camera/keyframe",
+                "foxglove.CompressedImage",
+                p.t_ns,
+                &json!({
+                    "timestamp": time(p.t_ns), "frame_id": "cam0",
+                    "data": base64::engine::general_purpose::STANDARD.encode(&jpeg),
+                    "format": "jpeg",
+                }),
+            )?;
+            keyframe_images += 1;
+        }
+    }
+    put_statuses(&mut viz, i64::MAX)?;
+    let t_end = body_poses[last].t_ns;
+    let identity = pose(&Isometry3::identity());
+    let cloud_path = out.join("cloud.ply");
+    if cloud_path.is_file() {
+        let cloud =
+            read_cloud_ply(&cloud_path).map_err(|e| crate::error::bad_input(&cloud_path, e))?;
+        let mut data = Vec::with_capacity(cloud.points.len() * 12);
+        for p in &cloud.points {
+            for c in [p.x, p.y, p.z] {
+                data.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        viz.put(
+            "/cloud",
+            "foxglove.PointCloud",
+            t_end,
+            &json!({
+                "timestamp": time(t_end), "frame_id": "world", "pose": identity,
+                "point_stride": 12,
+                "fields": [
+                    {"name": "x", "offset": 0, "type": 7},
+                    {"name": "y", "offset": 4, "type": 7},
+                    {"name": "z", "offset": 8, "type": 7},
+                ],
+                "data": base64::engine::general_purpose::STANDARD.encode(&data),
+            }),
+        )?;
+    }
+    let mesh_path = out.join("mesh.ply");
+    if mesh_path.is_file() {
+        let mesh = read_mesh_ply(&mesh_path).map_err(|e| crate::error::bad_input(&mesh_path, e))?;
+        let points: Vec<Value> = mesh
+            .vertices
+            .iter()
+            .map(|v| json!({"x": v.x, "y": v.y, "z": v.z}))
+            .collect();
+        let indices: Vec<u32> = mesh.triangles.iter().flatten().copied().collect();
+        viz.put(
+            "/mesh",
+            "foxglove.SceneUpdate",
+            t_end,
+            &json!({
+                "deletions": [],
+                "entities": [{
+                    "timestamp": time(t_end), "frame_id": "world", "id": "reef",
+                    "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
+                    "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
+                    "triangles": [{
+                        "pose": identity, "points": points,
+                        "color": {"r": 0.85, "g": 0.62, "b": 0.45, "a": 1.0},
+                        "colors": [], "indices": indices,
+                    }],
+                    "texts": [], "models": [],
+                }],
+            }),
+        )?;
+    }
+    let messages = u64::from(viz.sequence);
+    viz.writer.finish()?;
+    Ok(VizReport {
+        messages,
+        keyframe_images,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_schema_is_json_with_its_title() {
+        for name in [
+            "foxglove.FrameTransform",
+            "foxglove.PosesInFrame",
+            "foxglove.PointCloud",
+            "foxglove.SceneUpdate",
+            "foxglove.CompressedImage",
+            "reefmap.FrameStatus",
+        ] {
+            let v: Value =
+                serde_json::from_str(&schema(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(v["title"], name);
+            assert!(v["properties"].is_object(), "{name}");
+        }
+    }
+
+    #[test]
+    fn times_split_into_seconds_and_nanoseconds() {
+        assert_eq!(
+            time(1_700_000_000_250_000_000),
+            json!({"sec": 1_700_000_000_i64, "nsec": 250_000_000})
+        );
+        assert_eq!(time(-5), json!({"sec": 0, "nsec": 0}));
+    }
+}
