@@ -22,6 +22,7 @@ pub mod io;
 pub mod job;
 pub mod map;
 pub mod odometry;
+pub mod report;
 pub mod rig;
 pub mod sim;
 pub mod stereo;

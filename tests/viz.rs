@@ -1,5 +1,5 @@
 //! `viz.mcap`, read back with the `mcap` crate: Foxglove's schemas (JSON), the right counts,
-//! and the same trajectory, cloud and mesh as the run's other files.
+//! and the same trajectory, cloud and mesh as the run's other files; `report.html` beside it.
 
 mod common;
 
@@ -139,10 +139,33 @@ fn viz_mcap_holds_the_run_in_foxgloves_schemas() {
         ply_count(&out.join("mesh.ply"), "vertex")
     );
 
+    // report.html beside it: every section, the keyframe and its disparity, the model.
+    let page = std::fs::read_to_string(out.join("report.html")).expect("report.html");
+    for id in [
+        "summary",
+        "trajectory",
+        "error",
+        "tracking",
+        "pose-source",
+        "timings",
+        "keyframe",
+        "model",
+    ] {
+        assert!(page.contains(&format!("id=\"{id}\"")), "section {id}");
+    }
+    assert!(page.matches("data:image/png;base64,").count() >= 3);
+    assert!(
+        summary["stage_ms"]["report"]
+            .as_f64()
+            .is_some_and(|ms| ms > 0.0)
+    );
+
     // The monocular path writes one too (its cloud, no mesh).
     let mono = dir.path().join("mono");
     process_json(&dive, &mono, &["--mode", "mono", "--quiet"]);
     let topics = read_viz(&mono.join("viz.mcap"));
     assert!(topics.contains_key("/cloud") && !topics.contains_key("/mesh"));
     assert_eq!(topics["/status"].messages.len(), frames);
+    let page = std::fs::read_to_string(mono.join("report.html")).expect("mono report.html");
+    assert!(page.contains("Sim(3)"));
 }

@@ -81,6 +81,10 @@ impl Args {
                 ate(|a| a.ate_percent_of_path)
             );
             println!("outputs in {}", self.out.display());
+            println!(
+                "report: {}",
+                self.out.join(crate::job::REPORT_FILE).display()
+            );
         }
         Ok(())
     }

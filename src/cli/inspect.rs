@@ -80,25 +80,18 @@ impl Args {
     /// missing or malformed; I/O errors writing stdout.
     pub fn run(&self) -> anyhow::Result<()> {
         let started = Instant::now();
+        let ms = || Timings {
+            total_ms: started.elapsed().as_secs_f64() * 1e3,
+        };
         if crate::io::bag::is_bag(&self.input) {
             let (report, calib) = super::inspect_bag::inspect_bag(&self.input)
                 .map_err(|e| bad_input(&e.path, &e.kind))?;
             self.export(calib.as_ref(), report.calibration_problem.as_deref())?;
             let report = super::inspect_bag::BagReport {
-                timings: Timings {
-                    total_ms: started.elapsed().as_secs_f64() * 1e3,
-                },
+                timings: ms(),
                 ..report
             };
-            let mut out = std::io::stdout().lock();
-            if self.json {
-                serde_json::to_writer(&mut out, &report)?;
-                writeln!(out)?;
-            } else {
-                write!(out, "{}", super::inspect_bag::render_bag_table(&report))?;
-            }
-            out.flush()?;
-            return Ok(());
+            return self.print(&report, || super::inspect_bag::render_bag_table(&report));
         }
         let (report, calib) = inspect(&self.input).map_err(|e| bad_input(&e.path, &e.kind))?;
         self.export(
@@ -106,17 +99,24 @@ impl Args {
             Some("no sensor.yaml in every camera folder"),
         )?;
         let report = Report {
-            timings: Timings {
-                total_ms: started.elapsed().as_secs_f64() * 1e3,
-            },
+            timings: ms(),
             ..report
         };
+        self.print(&report, || render_table(&report))
+    }
+
+    /// The report on stdout: one JSON object with `--json`, else the table.
+    fn print<T: Serialize>(
+        &self,
+        report: &T,
+        table: impl FnOnce() -> String,
+    ) -> anyhow::Result<()> {
         let mut out = std::io::stdout().lock();
         if self.json {
-            serde_json::to_writer(&mut out, &report)?;
+            serde_json::to_writer(&mut out, report)?;
             writeln!(out)?;
         } else {
-            write!(out, "{}", render_table(&report))?;
+            write!(out, "{}", table())?;
         }
         out.flush()?;
         Ok(())

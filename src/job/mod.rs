@@ -11,7 +11,7 @@
 //! 3. `map`: the map's sampling and carving policy, and the final map (carve, prune, cloud,
 //!    octree, mesh).
 //! 4. `outputs`: the trajectories, `frames.csv`, the errors against the truth and the summary.
-//! 5. [`viz`]: `viz.mcap`, the run for Foxglove.
+//! 5. [`viz`]: `viz.mcap`, the run for Foxglove; `page`: `report.html` ([`crate::report`]).
 //!
 //! Errors follow [`crate::error`]: bad input is a [`crate::error::BadInput`] in the chain.
 
@@ -19,6 +19,8 @@ pub mod inputs;
 mod map;
 mod mono;
 mod outputs;
+mod page;
+pub use page::REPORT_FILE;
 mod stages;
 pub mod viz;
 
@@ -190,11 +192,13 @@ pub struct ProcessMs {
     pub mesh: f64,
     /// Writing `viz.mcap`.
     pub viz: f64,
+    /// Writing `report.html` (its keyframe preview included; after the summary it shows).
+    pub report: f64,
 }
 
 /// Run the job: every output in `config.out` (`trajectory.tum`, `trajectory_cam0.tum`,
-/// `frames.csv`, `cloud.ply`, `map.octree`, `mesh.ply`, `viz.mcap`, `summary.json`), and the
-/// summary.
+/// `frames.csv`, `cloud.ply`, `map.octree`, `mesh.ply`, `viz.mcap`, `report.html`,
+/// `summary.json`), and the summary.
 ///
 /// # Errors
 /// Bad input (a [`crate::error::BadInput`] in the chain: an unreadable recording or
@@ -256,7 +260,7 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
     let n = vo.body_poses.len();
     let frames = &inputs.frames;
     let duration_s = (frames[frames.len() - 1].t_ns - frames[0].t_ns) as f64 * 1e-9;
-    let summary = Summary {
+    let mut summary = Summary {
         frames: n,
         duration_s,
         wall_s,
@@ -296,6 +300,7 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
             map: ran.map_ms + map.ms,
             mesh: map.mesh_ms,
             viz: viz_ms,
+            report: 0.0,
         },
         ate: errors.ate,
         surface_error_mean_m: errors.cloud.map(|e| e.mean_m),
@@ -303,6 +308,18 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
         mesh_surface_error_mean_m: errors.mesh.map(|e| e.mean_m),
         mesh_surface_error_p95_m: errors.mesh.map(|e| e.p95_m),
     };
+    let t_page = Instant::now();
+    let preview = page::stereo_preview(&vo, &inputs, config)?;
+    page::write_page(
+        config,
+        &inputs,
+        &summary,
+        &vo.body_poses,
+        &vo.statuses,
+        preview.as_ref(),
+        crate::eval::Alignment::Se3,
+    )?;
+    summary.stage_ms.report = t_page.elapsed().as_secs_f64() * 1e3;
     let text = serde_json::to_string_pretty(&summary)?;
     crate::io::atomic::write_bytes_atomic(&config.out.join("summary.json"), text.as_bytes())?;
     Ok(summary)

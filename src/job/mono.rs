@@ -63,7 +63,7 @@ pub(super) fn run(
     let wall_s = wall.elapsed().as_secs_f64();
     let frames = &inputs.frames;
     let n = vo.statuses.len();
-    let summary = Summary {
+    let mut summary = Summary {
         frames: n,
         duration_s: (frames[frames.len() - 1].t_ns - frames[0].t_ns) as f64 * 1e-9,
         wall_s,
@@ -101,6 +101,7 @@ pub(super) fn run(
             map: map_ms,
             mesh: 0.0,
             viz: viz_ms,
+            report: 0.0,
         },
         ate,
         surface_error_mean_m: None,
@@ -108,6 +109,18 @@ pub(super) fn run(
         mesh_surface_error_mean_m: None,
         mesh_surface_error_p95_m: None,
     };
+    let t_page = Instant::now();
+    let preview = super::page::mono_preview(&vo.statuses, &inputs, config)?;
+    super::page::write_page(
+        config,
+        &inputs,
+        &summary,
+        &vo.body_poses,
+        &vo.statuses,
+        preview.as_ref(),
+        Alignment::Sim3,
+    )?;
+    summary.stage_ms.report = t_page.elapsed().as_secs_f64() * 1e3;
     let text = serde_json::to_string_pretty(&summary)?;
     crate::io::atomic::write_bytes_atomic(&config.out.join("summary.json"), text.as_bytes())?;
     Ok(summary)
