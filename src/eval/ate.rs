@@ -28,7 +28,8 @@ pub struct AteSummary {
     pub truth_from_estimate: Similarity,
 }
 
-fn as_trajectory(poses: &[StampedPose]) -> Trajectory {
+/// Stamped poses as an evaluation trajectory (seconds as `f64`, as `reefmap eval` reads TUM).
+pub(crate) fn as_trajectory(poses: &[StampedPose]) -> Trajectory {
     Trajectory {
         format: TrajectoryFormat::Tum,
         poses: poses

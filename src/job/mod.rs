@@ -247,15 +247,13 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
     outputs::write_odometry(&config.out, &vo.body_poses, &vo.statuses, &inputs.calib)?;
     let map = map::finish(ran.octree, &ran.rays, &config.out)?;
     let errors = outputs::score(&inputs, &vo, &map)?;
-    let t_viz = Instant::now();
-    viz::write_viz(
-        &config.out,
-        &vo.body_poses,
-        &vo.statuses,
-        &inputs.frames,
-        &inputs.calib,
-    )?;
-    let viz_ms = t_viz.elapsed().as_secs_f64() * 1e3;
+    let views = viz::Views {
+        body_poses: &vo.body_poses,
+        statuses: &vo.statuses,
+        cloud: Some(&map.positions),
+        mesh: Some(&map.mesh),
+    };
+    let viz_ms = viz::write_viz(&config.out, &inputs.frames, &inputs.calib, &views)?.ms;
     let wall_s = wall.elapsed().as_secs_f64();
     let n = vo.body_poses.len();
     let frames = &inputs.frames;
@@ -308,18 +306,18 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
         mesh_surface_error_mean_m: errors.mesh.map(|e| e.mean_m),
         mesh_surface_error_p95_m: errors.mesh.map(|e| e.p95_m),
     };
-    let t_page = Instant::now();
+    let t_preview = Instant::now();
     let preview = page::stereo_preview(&vo, &inputs, config)?;
-    page::write_page(
+    let preview_ms = t_preview.elapsed().as_secs_f64() * 1e3;
+    let page_ms = page::write_page(
         config,
         &inputs,
         &summary,
-        &vo.body_poses,
-        &vo.statuses,
+        &views,
         preview.as_ref(),
         crate::eval::Alignment::Se3,
     )?;
-    summary.stage_ms.report = t_page.elapsed().as_secs_f64() * 1e3;
+    summary.stage_ms.report = preview_ms + page_ms;
     let text = serde_json::to_string_pretty(&summary)?;
     crate::io::atomic::write_bytes_atomic(&config.out.join("summary.json"), text.as_bytes())?;
     Ok(summary)

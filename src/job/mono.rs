@@ -47,15 +47,13 @@ pub(super) fn run(
         .collect();
     write_cloud_ply(&config.out.join("cloud.ply"), &positions, None, None)?;
     let map_ms = t_map.elapsed().as_secs_f64() * 1e3;
-    let t_viz = Instant::now();
-    super::viz::write_viz(
-        &config.out,
-        &vo.body_poses,
-        &vo.statuses,
-        &inputs.frames,
-        &inputs.calib,
-    )?;
-    let viz_ms = t_viz.elapsed().as_secs_f64() * 1e3;
+    let views = super::viz::Views {
+        body_poses: &vo.body_poses,
+        statuses: &vo.statuses,
+        cloud: Some(&positions),
+        mesh: None,
+    };
+    let viz_ms = super::viz::write_viz(&config.out, &inputs.frames, &inputs.calib, &views)?.ms;
     let ate = inputs
         .truth
         .as_ref()
@@ -109,18 +107,18 @@ pub(super) fn run(
         mesh_surface_error_mean_m: None,
         mesh_surface_error_p95_m: None,
     };
-    let t_page = Instant::now();
+    let t_preview = Instant::now();
     let preview = super::page::mono_preview(&vo.statuses, &inputs, config)?;
-    super::page::write_page(
+    let preview_ms = t_preview.elapsed().as_secs_f64() * 1e3;
+    let page_ms = super::page::write_page(
         config,
         &inputs,
         &summary,
-        &vo.body_poses,
-        &vo.statuses,
+        &views,
         preview.as_ref(),
         Alignment::Sim3,
     )?;
-    summary.stage_ms.report = t_page.elapsed().as_secs_f64() * 1e3;
+    summary.stage_ms.report = preview_ms + page_ms;
     let text = serde_json::to_string_pretty(&summary)?;
     crate::io::atomic::write_bytes_atomic(&config.out.join("summary.json"), text.as_bytes())?;
     Ok(summary)

@@ -1,15 +1,14 @@
 //! `report.html` for a run (see [`crate::report`]): the run's summary, poses, statuses and
-//! cloud, and a keyframe's preview (the middle keyframe, decoded and enhanced again; for the
+//! cloud (held in memory, [`Views`]), and a keyframe's preview (the middle keyframe, decoded and enhanced again; for the
 //! stereo and trinocular paths rectified, with its disparity).
 
 use image::DynamicImage;
 
 use super::inputs::Inputs;
+use super::viz::Views;
 use super::{JobConfig, Summary};
 use crate::enhance::{EnhanceParams, enhance};
 use crate::eval::Alignment;
-use crate::io::ply::read_cloud_ply;
-use crate::io::tum::StampedPose;
 use crate::odometry::{FrameStatus, StereoOdometry};
 use crate::report::{ReportInput, write_report};
 
@@ -88,30 +87,19 @@ pub(super) fn mono_preview(
     }))
 }
 
-/// Write `report.html` in the run's output folder.
+/// Write `report.html` in the run's output folder; the time it took (ms).
 ///
 /// # Errors
-/// The cloud cannot be read back, the page cannot be written.
+/// The page cannot be written.
 pub(super) fn write_page(
     config: &JobConfig,
     inputs: &Inputs,
     summary: &Summary,
-    body_poses: &[StampedPose],
-    statuses: &[FrameStatus],
+    views: &Views<'_>,
     preview: Option<&Preview>,
     align: Alignment,
-) -> anyhow::Result<()> {
-    let out = &config.out;
-    let cloud_path = out.join("cloud.ply");
-    let cloud = if cloud_path.is_file() {
-        Some(
-            read_cloud_ply(&cloud_path)
-                .map_err(|e| crate::error::bad_input(&cloud_path, e))?
-                .points,
-        )
-    } else {
-        None
-    };
+) -> anyhow::Result<f64> {
+    let started = std::time::Instant::now();
     let summary = serde_json::to_value(summary)?;
     let disparity = preview
         .and_then(|p| p.disparity.as_ref())
@@ -119,13 +107,14 @@ pub(super) fn write_page(
     let input = ReportInput {
         title: format!("reefmap process: {}", config.input.display()),
         summary: &summary,
-        body_poses,
+        body_poses: views.body_poses,
         truth: inputs.truth.as_deref(),
         align,
-        statuses,
+        statuses: views.statuses,
         keyframe_image: preview.map(|p| &p.image),
         disparity,
-        cloud: cloud.as_deref(),
+        cloud: views.cloud,
     };
-    write_report(&out.join(REPORT_FILE), &input)
+    write_report(&config.out.join(REPORT_FILE), &input)?;
+    Ok(started.elapsed().as_secs_f64() * 1e3)
 }

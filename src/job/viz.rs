@@ -22,7 +22,6 @@ use nalgebra::{Isometry3, Vector3};
 use serde_json::{Value, json};
 
 use crate::io::euroc::SyncedFrame;
-use crate::io::ply::{read_cloud_ply, read_mesh_ply};
 use crate::io::tum::StampedPose;
 use crate::odometry::FrameStatus;
 use crate::rig::Calibration;
@@ -30,11 +29,23 @@ use crate::rig::Calibration;
 /// The file's name in the output folder.
 pub const VIZ_FILE: &str = "viz.mcap";
 
-/// What [`write_viz`] wrote.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// What [`write_viz`] wrote, and how long it took (ms).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct VizReport {
     pub messages: u64,
     pub keyframe_images: usize,
+    pub ms: f64,
+}
+
+/// What a run holds in memory for the files people look at (`viz.mcap`, `report.html`): no
+/// output is read back from disk.
+pub(super) struct Views<'a> {
+    pub body_poses: &'a [StampedPose],
+    pub statuses: &'a [FrameStatus],
+    /// The map's points (`cloud.ply`), world frame.
+    pub cloud: Option<&'a [Vector3<f32>]>,
+    /// The mesh (`mesh.ply`).
+    pub mesh: Option<&'a crate::map::Mesh>,
 }
 
 const TIME: &str = r#"{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}}"#;
@@ -170,25 +181,29 @@ fn keyframe_jpeg(frame: &SyncedFrame) -> anyhow::Result<Vec<u8>> {
     Ok(bytes)
 }
 
-/// Write `out/viz.mcap` from the run's poses, statuses and the `cloud.ply` / `mesh.ply` it
-/// wrote (atomically: a temporary file renamed at the end).
+/// Write `out/viz.mcap` from what the run holds in memory (`views`: its poses, statuses,
+/// cloud and mesh) and its keyframes' images, decoded again; atomically (a temporary file
+/// renamed at the end). Returns what was written and the time it took.
 ///
 /// # Errors
-/// A keyframe image that cannot be read again, an output that cannot be read back, I/O.
-pub fn write_viz(
+/// A keyframe image that cannot be read again, I/O.
+pub(super) fn write_viz(
     out: &Path,
-    body_poses: &[StampedPose],
-    statuses: &[FrameStatus],
     frames: &[SyncedFrame],
     calib: &Calibration,
+    views: &Views<'_>,
 ) -> anyhow::Result<VizReport> {
+    let started = std::time::Instant::now();
     let path = out.join(VIZ_FILE);
     let tmp = crate::io::atomic::temporary_path(&path);
-    let result = write_to(&tmp, out, body_poses, statuses, frames, calib);
+    let result = write_to(&tmp, frames, calib, views);
     match result {
         Ok(report) => {
             std::fs::rename(&tmp, &path).map_err(|e| crate::error::bad_input(&path, e))?;
-            Ok(report)
+            Ok(VizReport {
+                ms: started.elapsed().as_secs_f64() * 1e3,
+                ..report
+            })
         }
         Err(e) => {
             let _ = std::fs::remove_file(&tmp);
@@ -199,12 +214,11 @@ pub fn write_viz(
 
 fn write_to(
     tmp: &Path,
-    out: &Path,
-    body_poses: &[StampedPose],
-    statuses: &[FrameStatus],
     frames: &[SyncedFrame],
     calib: &Calibration,
+    views: &Views<'_>,
 ) -> anyhow::Result<VizReport> {
+    let (body_poses, statuses) = (views.body_poses, views.statuses);
     let file = std::fs::File::create(tmp).map_err(|e| crate::error::bad_input(tmp, e))?;
     let writer = mcap::WriteOptions::new()
         .library(concat!("reefmap ", env!("CARGO_PKG_VERSION")))
@@ -292,12 +306,9 @@ fn write_to(
     put_statuses(&mut viz, i64::MAX)?;
     let t_end = body_poses[last].t_ns;
     let identity = pose(&Isometry3::identity());
-    let cloud_path = out.join("cloud.ply");
-    if cloud_path.is_file() {
-        let cloud =
-            read_cloud_ply(&cloud_path).map_err(|e| crate::error::bad_input(&cloud_path, e))?;
-        let mut data = Vec::with_capacity(cloud.points.len() * 12);
-        for p in &cloud.points {
+    if let Some(cloud) = views.cloud {
+        let mut data = Vec::with_capacity(cloud.len() * 12);
+        for p in cloud {
             for c in [p.x, p.y, p.z] {
                 data.extend_from_slice(&c.to_le_bytes());
             }
@@ -318,9 +329,7 @@ fn write_to(
             }),
         )?;
     }
-    let mesh_path = out.join("mesh.ply");
-    if mesh_path.is_file() {
-        let mesh = read_mesh_ply(&mesh_path).map_err(|e| crate::error::bad_input(&mesh_path, e))?;
+    if let Some(mesh) = views.mesh {
         let points: Vec<Value> = mesh
             .vertices
             .iter()
@@ -352,6 +361,7 @@ fn write_to(
     Ok(VizReport {
         messages,
         keyframe_images,
+        ms: 0.0,
     })
 }
 

@@ -7,7 +7,7 @@
 
 use nalgebra::Vector3;
 
-use crate::eval::formats::{PoseMatrix, Trajectory, TrajectoryFormat, TrajectoryPose};
+use crate::eval::ate::as_trajectory;
 use crate::eval::{AlignError, Alignment, AssociateError, Similarity, associate, umeyama};
 use crate::io::tum::StampedPose;
 
@@ -111,23 +111,6 @@ fn statistics(errors: impl Iterator<Item = f64>) -> (f64, f64, f64) {
 /// The position of a pose.
 pub(crate) fn position(pose: &StampedPose) -> Vector3<f64> {
     pose.world_from_frame.translation.vector
-}
-
-/// Stamped poses as an evaluation trajectory (seconds as `f64`, as `reefmap eval` reads TUM).
-fn as_trajectory(poses: &[StampedPose]) -> Trajectory {
-    Trajectory {
-        format: TrajectoryFormat::Tum,
-        poses: poses
-            .iter()
-            .map(|p| TrajectoryPose {
-                t_s: Some(p.t_ns as f64 * 1e-9),
-                world_from_frame: PoseMatrix {
-                    rotation: *p.world_from_frame.rotation.to_rotation_matrix().matrix(),
-                    translation_m: position(p),
-                },
-            })
-            .collect(),
-    }
 }
 
 /// How the estimate was aligned, for captions: "an SE(3) alignment", "a Sim(3) alignment
