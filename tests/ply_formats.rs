@@ -1,4 +1,5 @@
-//! PLY files as other tools write them (plyfile and trimesh, by `tests/data/ply/make.py`):
+//! PLY files as other tools write them (plyfile, trimesh and MeshLab's own VCG writer through
+//! pymeshlab, by `tests/data/ply/make.py`):
 //! ASCII and binary of both byte orders, float and double positions, properties in any order,
 //! extra properties and elements, quads. And `reefmap process` scoring a dive whose true
 //! seabed is an ASCII PLY as it scores the binary one.
@@ -41,6 +42,42 @@ fn every_file_reads_as_the_square_it_holds() {
         let cloud = read_cloud_ply(&path).unwrap();
         assert_eq!(cloud.points, xyz, "{name}");
         assert!(cloud.normals.is_none());
+    }
+}
+
+#[test]
+fn meshlab_files_read_with_their_normals_and_colours() {
+    // MeshLab writes doubles, area-weighted normals (not unit), RGBA colours and a quality.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/ply");
+    let xyz = [
+        Vector3::new(0.0, 0.0, 0.0),
+        Vector3::new(1.0, 0.0, 0.25),
+        Vector3::new(1.0, 1.0, -0.25),
+        Vector3::new(0.0, 1.0, -0.5),
+    ];
+    // The square lies in the plane z = 0.25 x - 0.5 y: its normal is (-0.25, 0.5, 1).
+    let up = Vector3::new(-0.25f32, 0.5, 1.0).normalize();
+    for name in ["meshlab_ascii.ply", "meshlab_binary.ply"] {
+        let path = dir.join(name);
+        let mesh = read_mesh_ply(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(mesh.vertices, xyz, "{name}");
+        assert_eq!(mesh.triangles, vec![[0, 1, 2], [0, 2, 3]], "{name}");
+        assert_eq!(
+            mesh.colors,
+            Some(vec![[255, 0, 0], [0, 255, 0], [0, 0, 255], [10, 20, 30]]),
+            "{name}"
+        );
+        let cloud = read_cloud_ply(&path).unwrap();
+        assert_eq!(cloud.points, xyz, "{name}");
+        let normals = cloud.normals.expect("MeshLab wrote normals");
+        assert_eq!(normals.len(), 4);
+        for n in normals {
+            assert!(
+                n.norm() > 1.0,
+                "{name}: MeshLab's normals are not unit: {n}"
+            );
+            assert!(n.normalize().dot(&up) > 1.0 - 1e-6, "{name}: {n}");
+        }
     }
 }
 

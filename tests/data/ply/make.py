@@ -1,7 +1,7 @@
 """Write the PLY test files of tests/ply_formats.rs with other tools' writers.
 
 Run from the repository root, in a virtual environment outside it:
-    python -m venv /tmp/venv && /tmp/venv/bin/pip install plyfile numpy trimesh
+    python -m venv /tmp/venv && /tmp/venv/bin/pip install plyfile numpy trimesh pymeshlab
     /tmp/venv/bin/python tests/data/ply/make.py
 
 Every file holds the same square of four vertices (z = 0.25 x - 0.5 y) cut into two triangles,
@@ -52,3 +52,15 @@ mesh = trimesh.Trimesh(vertices=XYZ, faces=[[0, 1, 2], [0, 2, 3]], vertex_colors
 for encoding in ["ascii", "binary"]:
     with open(OUT + f"trimesh_{encoding}.ply", "wb") as out:
         out.write(trimesh.exchange.ply.export_ply(mesh, encoding=encoding))
+
+# MeshLab's own writer (VCG, through pymeshlab: `pip install pymeshlab`): doubles, per-vertex
+# normals (area-weighted, not unit), RGBA colours and a quality field, triangles only.
+import pymeshlab
+
+RGBA = np.hstack([RGB / 255.0, np.ones((4, 1))])
+meshset = pymeshlab.MeshSet()
+meshset.add_mesh(pymeshlab.Mesh(vertex_matrix=XYZ, face_matrix=np.array([[0, 1, 2], [0, 2, 3]]),
+                                v_color_matrix=RGBA))
+for binary, name in [(False, "ascii"), (True, "binary")]:
+    meshset.save_current_mesh(OUT + f"meshlab_{name}.ply", binary=binary, save_vertex_color=True,
+                              save_vertex_normal=True, save_face_color=True)
