@@ -104,6 +104,7 @@ fn a_dive_written_as_a_bag_reads_back_exactly_in_every_layout() {
                 compression: None,
                 chunked: false,
                 png: false,
+                ..BagWriteOptions::default()
             },
         ),
         (

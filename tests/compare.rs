@@ -1,6 +1,7 @@
 //! `reefmap compare`: the monocular runs (one per method) and the stereo run side by side, each
-//! in its own folder, with the table, the JSON and the plot; a run that fails is a row that says
-//! so, not a failed command.
+//! in its own folder, with the table, the JSON, the plot and the page (`report.html`, loading
+//! nothing, linking to each run's own page); a run that fails is a row that says so, not a
+//! failed command.
 
 mod common;
 use common::{reefmap, simulate};
@@ -24,6 +25,32 @@ fn compare(sim: &[&str], args: &[&str]) -> (tempfile::TempDir, serde_json::Value
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let c = serde_json::from_slice(&o.stdout).unwrap();
     (dir, c)
+}
+
+/// The page's sections, in order.
+const SECTION_IDS: [&str; 5] = ["table", "ate", "trajectories", "error", "tracking"];
+
+/// `report.html` of a comparison: every section in order, nothing loaded from outside (the
+/// only `http` the SVG namespace), one table row per run.
+fn check_page(out: &std::path::Path, runs: usize) -> String {
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let mut last = 0;
+    for id in SECTION_IDS {
+        let at = html
+            .find(&format!("<section id=\"{id}\">"))
+            .unwrap_or_else(|| panic!("no section {id}"));
+        assert!(at > last, "{id} out of order");
+        last = at;
+    }
+    for outside in ["src=\"http", "<script src", "<link"] {
+        assert!(!html.contains(outside), "{outside}");
+    }
+    assert_eq!(
+        html.matches("http").count(),
+        html.matches("xmlns=\"http://www.w3.org/2000/svg\"").count()
+    );
+    assert_eq!(html.matches("<tr class=\"run\"").count(), runs);
+    html
 }
 
 #[test]
@@ -85,12 +112,23 @@ fn compare_writes_one_row_per_run_and_the_plot() {
     let on_disk: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("compare.json")).unwrap()).unwrap();
     assert_eq!(on_disk, c);
+    let html = check_page(&out, 3);
+    for dir in ["mono-none", "mono-clahe", "stereo"] {
+        assert!(out.join(dir).join("report.html").exists(), "{dir}");
+        assert!(
+            html.contains(&format!("<a href=\"{dir}/report.html\">")),
+            "no link to {dir}"
+        );
+    }
+    // Every run is scored: bars, error lines and inlier lines for each, no notes.
+    assert!(!html.contains("No ATE") && !html.contains("No frame statuses"));
+    assert!(html.contains("RMSE: mono none") && html.contains("trinocular none"));
 }
 
 #[test]
 fn a_failed_run_is_a_row_not_a_failed_command() {
     // The rig has no camera 7: the monocular run fails, the stereo run does not.
-    let (_dir, c) = compare(
+    let (dir, c) = compare(
         &["--seconds", "1", "--fps", "10", "--seed", "3"],
         &["--methods", "none", "--camera", "7"],
     );
@@ -106,4 +144,11 @@ fn a_failed_run_is_a_row_not_a_failed_command() {
     );
     assert!(runs[0]["ate_rmse_m"].is_null());
     assert!(runs[1]["ate_rmse_m"].as_f64().is_some(), "{}", runs[1]);
+    // The page lists the failed run with its note, and links only to the run that has a page.
+    let out = dir.path().join("cmp");
+    let html = check_page(&out, 2);
+    assert!(html.contains("failed: --camera 7"));
+    assert!(!html.contains("href=\"mono-none/report.html\""));
+    assert!(html.contains("href=\"stereo/report.html\""));
+    assert!(html.contains("mono none (failed: --camera 7"));
 }

@@ -119,16 +119,25 @@ fn viz_mcap_holds_the_run_in_foxgloves_schemas() {
             assert!((v - t[k]).abs() < 1e-8, "{v} vs {}", t[k]);
         }
     }
-    // The cloud and the mesh are cloud.ply's and mesh.ply's.
-    let cloud = &topics["/cloud"].messages[0];
-    let data = base64::engine::general_purpose::STANDARD
-        .decode(cloud["data"].as_str().expect("data"))
-        .expect("base64");
-    let stride = cloud["point_stride"].as_u64().expect("stride") as usize;
-    assert_eq!(
-        data.len() / stride,
-        ply_count(&out.join("cloud.ply"), "vertex")
-    );
+    // The cloud as it grew, four times, then cloud.ply's; the mesh is mesh.ply's.
+    let clouds = &topics["/cloud"].messages;
+    assert_eq!(clouds.len(), 5);
+    let points = |cloud: &serde_json::Value| {
+        let data = base64::engine::general_purpose::STANDARD
+            .decode(cloud["data"].as_str().expect("data"))
+            .expect("base64");
+        data.len() / cloud["point_stride"].as_u64().expect("stride") as usize
+    };
+    let stamp = |m: &serde_json::Value| {
+        m["timestamp"]["sec"].as_i64().unwrap() * 1_000_000_000
+            + m["timestamp"]["nsec"].as_i64().unwrap()
+    };
+    let counts: Vec<usize> = clouds.iter().map(points).collect();
+    let stamps: Vec<i64> = clouds.iter().map(stamp).collect();
+    eprintln!("cloud snapshots: {counts:?} points at {stamps:?} ns");
+    assert!(stamps.windows(2).all(|w| w[0] < w[1]), "{stamps:?}");
+    assert!(counts[3] > counts[0] && counts[3] > counts[2], "{counts:?}");
+    assert_eq!(counts[4], ply_count(&out.join("cloud.ply"), "vertex"));
     let tri = &topics["/mesh"].messages[0]["entities"][0]["triangles"][0];
     assert_eq!(
         tri["indices"].as_array().expect("indices").len() / 3,
@@ -160,11 +169,20 @@ fn viz_mcap_holds_the_run_in_foxgloves_schemas() {
             .is_some_and(|ms| ms > 0.0)
     );
 
-    // The monocular path writes one too (its cloud, no mesh).
+    assert_eq!(image["frame_id"], "cam0");
+
+    // The monocular path writes one too (its cloud, no mesh), its keyframes its camera's.
     let mono = dir.path().join("mono");
-    process_json(&dive, &mono, &["--mode", "mono", "--quiet"]);
+    process_json(
+        &dive,
+        &mono,
+        &["--mode", "mono", "--camera", "1", "--quiet"],
+    );
     let topics = read_viz(&mono.join("viz.mcap"));
     assert!(topics.contains_key("/cloud") && !topics.contains_key("/mesh"));
+    let keyframes = &topics["/camera/keyframe"].messages;
+    assert!(!keyframes.is_empty() && keyframes.iter().all(|m| m["frame_id"] == "cam1"));
+    assert_eq!(topics["/cloud"].messages.len(), 5);
     assert_eq!(topics["/status"].messages.len(), frames);
     let page = std::fs::read_to_string(mono.join("report.html")).expect("mono report.html");
     assert!(page.contains("Sim(3)"));

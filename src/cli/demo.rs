@@ -4,6 +4,7 @@
 
 use std::path::PathBuf;
 
+use super::progress::{JobProgress, visible};
 use super::simulate;
 
 /// Simulate the default dive, process it and score it against its ground truth.
@@ -28,6 +29,7 @@ pub struct Args {
 
 impl Args {
     pub fn run(&self) -> anyhow::Result<()> {
+        let show = visible(self.quiet, self.json);
         let dive = self.out.join("dive");
         simulate::Args {
             rig: "aquasensor-v1".into(),
@@ -44,15 +46,18 @@ impl Args {
             markers: None,
             imu_bias_scale: 1.0,
             format: crate::sim::DiveFormat::Euroc,
-            quiet: true,
-            json: false,
+            quiet: self.quiet,
+            json: self.json,
         }
-        .run()?;
+        .render(show)?;
         // The table below replaces process's own lines.
+        let progress = JobProgress::new(show);
         let summary = crate::job::run(
             &crate::job::JobConfig::new(dive, self.out.clone()),
-            &crate::job::Silent,
-        )?;
+            &progress,
+        );
+        progress.finish();
+        let summary = summary?;
         if self.json {
             println!("{}", serde_json::to_string(&summary)?);
         } else {

@@ -59,6 +59,9 @@ pub struct Args {
     /// Print one JSON object (PRODUCT.md's keys, and each image's figures).
     #[arg(long)]
     pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -318,7 +321,15 @@ impl Args {
         };
         let params = EnhanceParams::default();
         let mut rows = Vec::new();
+        // The table's lines go to stdout as each method ends; the bar counts the methods.
+        let bar = super::progress::bar(
+            super::progress::visible(self.quiet, self.json),
+            "study",
+            "methods",
+        );
+        bar.set_length(methods.len() as u64);
         for method in methods {
+            bar.set_message(method.name());
             // Every method's parameters are the defaults, which run: an error here would be
             // a defect, so it ends the run instead of passing images through.
             let probe = image::DynamicImage::ImageLuma8(image::GrayImage::new(16, 16));
@@ -346,10 +357,12 @@ impl Args {
                         )
                     })
                     .collect();
-                println!("{method:>16}  {}", cells.join("  "));
+                bar.suspend(|| println!("{method:>16}  {}", cells.join("  ")));
             }
             rows.push(StudyRow { method, result });
+            bar.inc(1);
         }
+        bar.finish_and_clear();
         if self.json {
             println!("{}", serde_json::json!({ "study": rows }));
         }
@@ -381,7 +394,14 @@ impl Args {
             std::collections::HashMap::new();
         let mut pass_ms = vec![0.0; self.repeat];
         let mut scores = Vec::with_capacity(jobs.len());
+        let bar = super::progress::bar(
+            super::progress::visible(self.quiet, self.json),
+            method.name(),
+            "images",
+        );
+        bar.set_length(jobs.len() as u64);
         for job in &jobs {
+            bar.inc(1);
             let img = job.input.read().map_err(|e| bad_input(&e.path, &e.kind))?;
             let reference = match &references {
                 Some((dir, files)) => {
@@ -464,6 +484,7 @@ impl Args {
                 sediment_fraction: verdict.and_then(|v| v.weighted_fraction),
             });
         }
+        bar.finish_and_clear();
         let n = scores.len();
         let scored = references.is_some();
         let report = Report {

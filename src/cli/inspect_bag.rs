@@ -58,13 +58,41 @@ fn kind(type_name: &str) -> &'static str {
     }
 }
 
+/// Whether the bag's cameras are several image topics that no convention orders.
+fn unconventional(bag: &crate::io::bag::Bag) -> bool {
+    let names: Vec<&str> = bag
+        .topics
+        .iter()
+        .filter(|t| kind(&t.type_name) == "image" && t.count > 0)
+        .map(|t| t.topic.as_str())
+        .collect();
+    names.len() > 1
+        && !names.iter().all(|t| {
+            t.trim_start_matches('/')
+                .split('/')
+                .next()
+                .and_then(|f| f.strip_prefix("cam"))
+                .is_some_and(|n| n.parse::<u32>().is_ok())
+        })
+}
+
 /// Inspect a bag (timings left at 0).
 ///
 /// # Errors
 /// The reader's error; a bag without image messages.
 pub fn inspect_bag(input: &Path) -> Result<(BagReport, Option<Calibration>), EurocError> {
-    let bag = read_bag(input, &BagTopics::default(), Medium::Air)?;
+    let topics = BagTopics {
+        every_image_topic: true,
+        ..BagTopics::default()
+    };
+    let bag = read_bag(input, &topics, Medium::Air)?;
     let mut warnings = Vec::new();
+    if unconventional(&bag) {
+        warnings.push(
+            "the image topics are not named /camN/...: process needs --camera-topics in order, or a --rig that names them"
+                .to_string(),
+        );
+    }
     let mut gaps = Vec::new();
     let streams: Vec<BagStream> = bag
         .topics
@@ -159,7 +187,7 @@ pub fn render_bag_table(r: &BagReport) -> String {
     let _ = writeln!(s, "ROS 2 bag {} ({} file(s))", r.input, r.files.len());
     let _ = writeln!(
         s,
-        "{:<32} {:<6} {:<32} {:>8} {:>9} {:>10} {:<10} {:>12} {:>5}",
+        "{:<32} {:<11} {:<32} {:>8} {:>9} {:>10} {:<10} {:>12} {:>5}",
         "topic", "kind", "type", "count", "rate_hz", "size", "encoding", "bytes", "gaps"
     );
     for st in &r.streams {
@@ -169,7 +197,7 @@ pub fn render_bag_table(r: &BagReport) -> String {
         };
         let _ = writeln!(
             s,
-            "{:<32} {:<6} {:<32} {:>8} {:>9} {:>10} {:<10} {:>12} {:>5}",
+            "{:<32} {:<11} {:<32} {:>8} {:>9} {:>10} {:<10} {:>12} {:>5}",
             st.name,
             st.kind,
             st.topic.type_name,

@@ -13,6 +13,7 @@ pub mod inspect_bag;
 pub mod measure;
 pub mod mesh;
 pub mod process;
+pub mod progress;
 pub mod simulate;
 pub mod stereo;
 

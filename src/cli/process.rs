@@ -1,17 +1,16 @@
-//! `reefmap process INPUT --out DIR [--calib FILE] [--mode trinocular|stereo|mono] [--camera N]
+//! `reefmap process INPUT --out DIR [--rig RIG] [--calib FILE] [--mode trinocular|stereo|mono] [--camera N]
 //! [--enhance METHOD] [--gt FILE]`:
 //! the main job on an EuRoC/ASL folder or a ROS 2 bag (a simulated dive or a real recording): stereo,
 //! trinocular or monocular visual odometry, written as `trajectory.tum` (body frame), `trajectory_cam0.tum`,
 //! `frames.csv` (per-frame status) and `summary.json`. The job itself is [`crate::job`]; this
 //! file parses the flags, shows the progress and prints the outcome.
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
 
+use super::progress::{JobProgress, visible};
 use crate::enhance::Method;
 use crate::io::calib_files::CalibFormat;
-use crate::job::{JobConfig, Observer};
-use crate::odometry::FrameStatus;
+use crate::job::JobConfig;
 use crate::rig::rigfile::Mode;
 
 /// Process a recording into a trajectory.
@@ -23,6 +22,11 @@ pub struct Args {
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
+    /// The rig: a shipped rig (aquasensor-v1, aquasensor-v2, euroc, rov-mono) or a rig file
+    /// (`.toml`). Its folder or topic names say where the cameras and the IMU are, its mode is
+    /// the default mode, and its calibration is used when the recording carries none.
+    #[arg(long, value_name = "RIG")]
+    pub rig: Option<String>,
     /// Calibration to use instead of the recording's own: a reefmap, Kalibr, OpenCV, ROS
     /// CameraInfo or EuRoC `sensor.yaml` file, or an EuRoC/ASL folder (its `sensor.yaml` files).
     #[arg(long)]
@@ -69,19 +73,6 @@ pub struct Args {
     pub json: bool,
 }
 
-/// A progress bar on stderr, one step per frame.
-struct Progress(indicatif::ProgressBar);
-
-impl Observer for Progress {
-    fn started(&self, frames: usize) {
-        self.0.set_length(frames as u64);
-    }
-
-    fn frame_done(&self, _status: &FrameStatus) {
-        self.0.inc(1);
-    }
-}
-
 impl Args {
     /// The job these flags ask for.
     pub fn config(&self) -> JobConfig {
@@ -92,7 +83,9 @@ impl Args {
                 cameras: self.camera_topics.clone(),
                 imu: self.imu_topic.clone(),
                 ground_truth: self.gt_topic.clone(),
+                ..crate::io::bag::BagTopics::default()
             },
+            rig: self.rig.clone(),
             calib: self.calib.clone(),
             calib_format: self.calib_format,
             mode: self.mode,
@@ -105,15 +98,10 @@ impl Args {
     }
 
     pub fn run(&self) -> anyhow::Result<()> {
-        let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
-        let bar = if show {
-            indicatif::ProgressBar::new(0)
-        } else {
-            indicatif::ProgressBar::hidden()
-        };
-        let progress = Progress(bar);
-        let summary = crate::job::run(&self.config(), &progress)?;
-        progress.0.finish_and_clear();
+        let progress = JobProgress::new(visible(self.quiet, self.json));
+        let summary = crate::job::run(&self.config(), &progress);
+        progress.finish();
+        let summary = summary?;
         if self.json {
             println!("{}", serde_json::to_string(&summary)?);
         } else if !self.quiet {

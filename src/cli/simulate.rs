@@ -2,7 +2,6 @@
 //! [--blackout START:LEN]... [--jolt T]... [--sediment START:LEN]... [--markers D]`: write a synthetic dive with exact ground truth as an
 //! EuRoC/ASL folder.
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -89,6 +88,32 @@ pub fn rig_error(rig: &str, err: RigError) -> anyhow::Error {
 
 impl Args {
     pub fn run(&self) -> anyhow::Result<()> {
+        let report = self.render(super::progress::visible(self.quiet, self.json))?;
+        if self.json {
+            println!("{}", serde_json::to_string(&report)?);
+        } else if !self.quiet {
+            let d = &report.dive;
+            println!(
+                "wrote {}: {} frames x {} cameras ({}x{}), {} inertial samples, {:.2} m of path; rendered in {:.1} s ({:.1} s in all)",
+                self.out.display(),
+                d.frames,
+                d.cameras,
+                d.width,
+                d.height,
+                d.imu_samples,
+                d.path_length_m,
+                report.render_s,
+                report.wall_s
+            );
+        }
+        Ok(())
+    }
+
+    /// Write the dive, with a progress bar when `show`; what was written.
+    ///
+    /// # Errors
+    /// Bad arguments (parameters, markers), an unknown rig or bad rig files, I/O.
+    pub fn render(&self, show: bool) -> anyhow::Result<crate::sim::SimReport> {
         let rig = Rig::load(&self.rig).map_err(|e| rig_error(&self.rig, e))?;
         if self.out.exists() && !self.out.is_dir() {
             return Err(bad_input(&self.out, "exists and is not a folder"));
@@ -111,18 +136,12 @@ impl Args {
             format: self.format,
             ..SimParams::default()
         };
-        let show = !self.quiet && !self.json && std::io::stderr().is_terminal();
-        let bar = indicatif::ProgressBar::hidden();
-        if show {
-            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "rendering {bar:40} {pos}/{len} frames, {eta} left",
-                )
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-            );
-        }
+        let bar = super::progress::bar(show, "rendering", "frames");
         let progress = |done: usize, total: usize| {
+            if done == 0 {
+                // The rate counts from the first frame, not from the world's set-up.
+                bar.reset_elapsed();
+            }
             bar.set_length(total as u64);
             bar.set_position(done as u64);
         };
@@ -136,23 +155,6 @@ impl Args {
             Err(e) => return Err(anyhow::Error::new(e)).context("simulate"),
         };
         bar.finish_and_clear();
-        if self.json {
-            println!("{}", serde_json::to_string(&report)?);
-        } else if !self.quiet {
-            let d = &report.dive;
-            println!(
-                "wrote {}: {} frames x {} cameras ({}x{}), {} inertial samples, {:.2} m of path; rendered in {:.1} s ({:.1} s in all)",
-                self.out.display(),
-                d.frames,
-                d.cameras,
-                d.width,
-                d.height,
-                d.imu_samples,
-                d.path_length_m,
-                report.render_s,
-                report.wall_s
-            );
-        }
-        Ok(())
+        Ok(report)
     }
 }

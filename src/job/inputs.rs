@@ -6,12 +6,14 @@ use nalgebra::Isometry3;
 use super::JobConfig;
 use crate::error::{bad_argument, bad_input};
 use crate::imu::{BiasParams, InertialAid, InertialData};
+use crate::io::bag::BagTopics;
 use crate::io::calib_files::load_calibration;
+use crate::io::euroc::FolderNames;
 use crate::io::euroc::{EurocRecording, ReadOptions, SyncedFrame};
-use crate::io::read_recording;
+use crate::io::read_recording_named;
 use crate::io::tum::{StampedPose, read_tum};
-use crate::rig::Calibration;
-use crate::rig::rigfile::Mode;
+use crate::rig::rigfile::{Mode, Rig, RigError};
+use crate::rig::{Calibration, ImuKind};
 
 /// The start's level is the accelerometer's mean over this long a window (ns)...
 const START_WINDOW_NS: i64 = 500_000_000;
@@ -40,27 +42,42 @@ pub struct Inputs {
 /// Bad input: an unreadable recording, calibration or ground truth, a mode the cameras do not
 /// allow, no synchronised frames.
 pub fn read(config: &JobConfig) -> anyhow::Result<Inputs> {
-    let (recording, calibration_problem) =
-        read_recording(&config.input, &config.topics, ReadOptions::default().medium)
-            .map_err(|e| bad_input(&e.path, &e.kind))?;
+    let rig = config.rig.as_deref().map(load_rig).transpose()?;
+    let (topics, folders) = stream_names(config, rig.as_ref());
+    let (recording, calibration_problem) = read_recording_named(
+        &config.input,
+        &topics,
+        &folders,
+        ReadOptions::default().medium,
+    )
+    .map_err(|e| bad_input(&e.path, &e.kind))?;
     if recording.cameras.is_empty() {
         return Err(bad_input(
             &config.input,
             "no camera images in the recording (a bag needs sensor_msgs/msg/Image or CompressedImage topics)",
         ));
     }
-    let calib = match &config.calib {
-        Some(path) => load_calibration(path, config.calib_format)?,
-        None => recording.calibration.clone().ok_or_else(|| {
+    let calib = match (&config.calib, &recording.calibration, &rig) {
+        (Some(path), _, _) => load_calibration(path, config.calib_format)?,
+        (None, Some(own), _) => own.clone(),
+        (None, None, Some(rig)) => rig.calib.clone(),
+        (None, None, None) => {
             let why = match calibration_problem {
                 Some(p) => format!("no calibration in the bag ({p})"),
                 None => "no sensor.yaml calibration in the recording".to_string(),
             };
-            bad_input(&config.input, format!("{why}: give --calib FILE"))
-        })?,
+            return Err(bad_input(
+                &config.input,
+                format!("{why}: give --calib FILE or --rig RIG"),
+            ));
+        }
     };
     let n_cams = recording.cameras.len().min(calib.cameras.len());
-    let mode = config.mode.unwrap_or_else(|| Mode::for_cameras(n_cams));
+    let rig_mode = rig.as_ref().and_then(|r| r.file.processing.mode);
+    let mode = config
+        .mode
+        .or(rig_mode)
+        .unwrap_or_else(|| Mode::for_cameras(n_cams));
     let cameras: Vec<usize> = match mode {
         Mode::Trinocular if n_cams >= 3 => vec![0, 1, 2],
         Mode::Stereo if n_cams >= 2 => vec![0, 1],
@@ -113,6 +130,41 @@ pub fn read(config: &JobConfig) -> anyhow::Result<Inputs> {
         aid,
         start,
     })
+}
+
+/// A shipped rig by name or a rig file by path; an unknown name is a bad argument, a bad
+/// file bad input naming it.
+fn load_rig(name_or_path: &str) -> anyhow::Result<Rig> {
+    Rig::load(name_or_path).map_err(|e| match e {
+        RigError::Unknown { .. } => bad_argument(format!("--rig: {e}")),
+        RigError::Calib { ref path, .. } => bad_input(path.clone(), e),
+        e => bad_input(name_or_path, e),
+    })
+}
+
+/// The topics and folders the streams are in: the flags', else the rig's, else the
+/// conventions ([`crate::io::bag`], [`crate::io::euroc`]).
+fn stream_names(config: &JobConfig, rig: Option<&Rig>) -> (BagTopics, FolderNames) {
+    let mut topics = config.topics.clone();
+    let Some(rig) = rig else {
+        return (topics, FolderNames::default());
+    };
+    let by = format!("rig {}", rig.file.name);
+    if topics.cameras.is_empty() {
+        topics.cameras = rig.file.cameras.iter().map(|c| c.topic.clone()).collect();
+        topics.cameras_named_by = Some(by.clone());
+    }
+    if let Some(imu) = rig
+        .file
+        .imu
+        .as_ref()
+        .filter(|i| i.kind == ImuKind::GyroAccel)
+        && topics.imu.is_none()
+    {
+        topics.imu = Some(imu.topic.clone());
+        topics.imu_named_by = Some(by);
+    }
+    (topics, rig.folder_names())
 }
 
 /// The recording's own ground truth (`state_groundtruth_estimate0`) as body poses.

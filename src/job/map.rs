@@ -15,6 +15,9 @@ use crate::map::{MapPoint, Mesh, MeshParams, Octree, OctreeParams, PruneParams, 
 pub(super) const MAP_STEP_PX: usize = 4;
 /// Points with a larger depth standard deviation stay out of the map (m).
 pub(super) const MAP_MAX_SIGMA_Z_M: f64 = 0.025;
+/// Leaves fused from fewer points are left out of the final cloud (and of the snapshots of
+/// the map as it grows).
+pub(super) const MIN_LEAF_COUNT: u32 = 10;
 /// A frame's free-space rays are cast through the map this many frames later.
 const CARVE_DELAY_FRAMES: usize = 45;
 /// Every this many map points of a frame casts a free-space ray.
@@ -100,7 +103,7 @@ pub(super) fn finish(mut octree: Octree, rays: &Rays, out: &Path) -> anyhow::Res
     // tails of the depth noise (a surface 1.3 cm noisy in depth spreads over three 1 cm
     // layers; the outer ones gather few, biased observations).
     octree.prune(&PruneParams {
-        min_count: 10,
+        min_count: MIN_LEAF_COUNT,
         max_miss_ratio: 0.5,
         ..PruneParams::default()
     });

@@ -43,8 +43,12 @@ pub struct JobConfig {
     pub input: PathBuf,
     /// Output folder.
     pub out: PathBuf,
-    /// A bag's topics (the defaults: [`crate::io::bag`]).
+    /// A bag's topics (the defaults: [`crate::io::bag`]); those given here win over the rig's.
     pub topics: crate::io::bag::BagTopics,
+    /// A rig: a shipped rig's name (`aquasensor-v1`) or a rig file (`rigs/*.toml`). Its camera
+    /// and IMU folders or topics name the streams, its mode is the default mode, and its
+    /// calibration is used when neither `calib` nor the recording gives one.
+    pub rig: Option<String>,
     /// Calibration to use instead of the recording's own (a file in any format
     /// [`crate::io::calib_files`] reads, or an EuRoC folder).
     pub calib: Option<PathBuf>,
@@ -71,6 +75,7 @@ impl JobConfig {
             input: input.into(),
             out: out.into(),
             topics: crate::io::bag::BagTopics::default(),
+            rig: None,
             calib: None,
             calib_format: crate::io::calib_files::CalibFormat::Auto,
             mode: None,
@@ -89,6 +94,9 @@ pub trait Observer: Sync {
     fn started(&self, _frames: usize) {}
     /// One more frame went through the odometry.
     fn frame_done(&self, _status: &FrameStatus) {}
+    /// The job moved on to a stage after the frames: `map` (the final map and mesh), `viz`
+    /// (`viz.mcap`), `report` (`report.html`).
+    fn stage(&self, _name: &'static str) {}
     /// Whether the caller wants the job to stop (checked once per frame; a stopped job
     /// returns an error and writes no outputs).
     fn cancelled(&self) -> bool {
@@ -244,15 +252,20 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
         octree,
         observer,
     )?;
+    observer.stage("map");
     outputs::write_odometry(&config.out, &vo.body_poses, &vo.statuses, &inputs.calib)?;
     let map = map::finish(ran.octree, &ran.rays, &config.out)?;
+    let snapshots = ran.snapshots;
     let errors = outputs::score(&inputs, &vo, &map)?;
     let views = viz::Views {
         body_poses: &vo.body_poses,
         statuses: &vo.statuses,
         cloud: Some(&map.positions),
+        snapshots: &snapshots,
         mesh: Some(&map.mesh),
+        camera: inputs.cameras[0],
     };
+    observer.stage("viz");
     let viz_ms = viz::write_viz(&config.out, &inputs.frames, &inputs.calib, &views)?.ms;
     let wall_s = wall.elapsed().as_secs_f64();
     let n = vo.body_poses.len();
@@ -306,6 +319,7 @@ pub fn run(config: &JobConfig, observer: &dyn Observer) -> anyhow::Result<Summar
         mesh_surface_error_mean_m: errors.mesh.map(|e| e.mean_m),
         mesh_surface_error_p95_m: errors.mesh.map(|e| e.p95_m),
     };
+    observer.stage("report");
     let t_preview = Instant::now();
     let preview = page::stereo_preview(&vo, &inputs, config)?;
     let preview_ms = t_preview.elapsed().as_secs_f64() * 1e3;

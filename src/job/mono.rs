@@ -5,6 +5,7 @@
 use std::time::Instant;
 
 use super::inputs::Inputs;
+use super::viz::{CloudSnapshot, SnapshotClock};
 use super::{JobConfig, Observer, ProcessMs, Summary, lost_frames, mean_matches, outputs, stages};
 use crate::eval::{Alignment, ate};
 use crate::io::ply::write_cloud_ply;
@@ -37,7 +38,8 @@ pub(super) fn run(
     }
     std::fs::create_dir_all(&config.out).map_err(|e| crate::error::bad_input(&config.out, e))?;
     observer.started(inputs.frames.len());
-    let enhance_ms = track(&mut vo, &inputs, config.enhance, observer)?;
+    let (enhance_ms, snapshots) = track(&mut vo, &inputs, config.enhance, observer)?;
+    observer.stage("map");
     outputs::write_odometry(&config.out, &vo.body_poses, &vo.statuses, &inputs.calib)?;
     let t_map = Instant::now();
     let positions: Vec<nalgebra::Vector3<f32>> = vo
@@ -51,8 +53,11 @@ pub(super) fn run(
         body_poses: &vo.body_poses,
         statuses: &vo.statuses,
         cloud: Some(&positions),
+        snapshots: &snapshots,
         mesh: None,
+        camera,
     };
+    observer.stage("viz");
     let viz_ms = super::viz::write_viz(&config.out, &inputs.frames, &inputs.calib, &views)?.ms;
     let ate = inputs
         .truth
@@ -107,6 +112,7 @@ pub(super) fn run(
         mesh_surface_error_mean_m: None,
         mesh_surface_error_p95_m: None,
     };
+    observer.stage("report");
     let t_preview = Instant::now();
     let preview = super::page::mono_preview(&vo.statuses, &inputs, config)?;
     let preview_ms = t_preview.elapsed().as_secs_f64() * 1e3;
@@ -125,15 +131,17 @@ pub(super) fn run(
 }
 
 /// The loader on its own thread (decoding and enhancing ahead), the odometry here; the time
-/// spent enhancing (ms).
+/// spent enhancing (ms), and the map's points as they grew.
 fn track(
     vo: &mut MonoOdometry,
     inputs: &Inputs,
     method: crate::enhance::Method,
     observer: &dyn Observer,
-) -> anyhow::Result<f64> {
+) -> anyhow::Result<(f64, Vec<CloudSnapshot>)> {
     let pool = stages::enhance_pool()?;
-    std::thread::scope(|scope| -> anyhow::Result<f64> {
+    let mut clock = SnapshotClock::new(&inputs.frames);
+    let mut snapshots = Vec::new();
+    std::thread::scope(|scope| -> anyhow::Result<(f64, Vec<CloudSnapshot>)> {
         let (image_tx, image_rx) = std::sync::mpsc::sync_channel::<stages::Loaded>(2);
         let (frames, cameras) = (&inputs.frames, &inputs.cameras);
         let loader = scope.spawn(move || stages::load(frames, cameras, method, &pool, &image_tx));
@@ -144,6 +152,10 @@ fn track(
                 }
                 let (t_ns, images) = loaded?;
                 let status = vo.push(t_ns, &images[0]);
+                if clock.due(t_ns) {
+                    let points = vo.points_in_world();
+                    snapshots.push((t_ns, points.iter().map(|p| p.cast::<f32>()).collect()));
+                }
                 observer.frame_done(&status);
             }
             Ok(())
@@ -152,6 +164,6 @@ fn track(
             .join()
             .map_err(|_| anyhow::anyhow!("the frame loader panicked"))?;
         tracked?;
-        Ok(enhance_ms)
+        Ok((enhance_ms, std::mem::take(&mut snapshots)))
     })
 }

@@ -12,7 +12,8 @@ use image::GrayImage;
 use nalgebra::Isometry3;
 
 use super::Observer;
-use super::map::{Fusion, MAP_MAX_SIGMA_Z_M, MAP_STEP_PX, Rays};
+use super::map::{Fusion, MAP_MAX_SIGMA_Z_M, MAP_STEP_PX, MIN_LEAF_COUNT, Rays};
+use super::viz::{CloudSnapshot, SnapshotClock};
 use crate::enhance::{EnhanceParams, Method, StreamEnhancer};
 use crate::error::bad_input;
 use crate::io::euroc::SyncedFrame;
@@ -36,13 +37,15 @@ pub(super) struct Ran {
     /// Time fusing the frames into the map, and enhancing the images (ms).
     pub map_ms: f64,
     pub enhance_ms: f64,
+    /// The map as it grew (for `viz.mcap`), outside `map_ms`.
+    pub snapshots: Vec<CloudSnapshot>,
 }
 
 /// One frame's images, loaded (and enhanced), in the order of the odometry's cameras.
 pub(super) type Loaded = anyhow::Result<(i64, Vec<GrayImage>)>;
-/// One frame's points for the map, in its rectified camera, and its pose (`world_from_rect`;
-/// the eye is its origin). The map thread moves them into the world.
-type FramePoints = (Vec<RectPoint>, Isometry3<f64>);
+/// One frame's points for the map, in its rectified camera, its pose (`world_from_rect`; the
+/// eye is its origin) and its stamp. The map thread moves them into the world.
+type FramePoints = (Vec<RectPoint>, Isometry3<f64>, i64);
 
 /// Run every frame through the threads.
 ///
@@ -71,10 +74,12 @@ pub(super) fn run(
         let loader = scope.spawn(move || load(frames, cameras, method, &pool, &image_tx));
         let front = vo.front_end();
         let front_end = scope.spawn(move || prepare(&front, image_rx, &frame_tx));
+        let mut clock = SnapshotClock::new(frames);
         let mapper = scope.spawn(move || {
             let mut fusion = Fusion::new(octree);
             let mut ms = 0.0;
-            for (points, pose) in map_rx {
+            let mut snapshots = Vec::new();
+            for (points, pose, t_ns) in map_rx {
                 let (points, eye) = (
                     rect_points_in_world(&points, &pose),
                     pose.translation.vector,
@@ -82,9 +87,12 @@ pub(super) fn run(
                 let t_map = Instant::now();
                 fusion.add(&points, eye);
                 ms += t_map.elapsed().as_secs_f64() * 1e3;
+                if clock.due(t_ns) {
+                    snapshots.push((t_ns, fusion.octree.preview_positions(MIN_LEAF_COUNT)));
+                }
             }
             let (octree, rays) = fusion.into_parts();
-            (octree, rays, ms)
+            (octree, rays, ms, snapshots)
         });
         let tracked = track(vo, frame_rx, &map_tx, observer);
         drop(map_tx);
@@ -94,7 +102,7 @@ pub(super) fn run(
         front_end
             .join()
             .map_err(|_| anyhow::anyhow!("the front end panicked"))?;
-        let (octree, rays, map_ms) = mapper
+        let (octree, rays, map_ms, snapshots) = mapper
             .join()
             .map_err(|_| anyhow::anyhow!("the map thread panicked"))?;
         tracked?;
@@ -103,6 +111,7 @@ pub(super) fn run(
             rays,
             map_ms,
             enhance_ms,
+            snapshots,
         })
     })
 }
@@ -183,7 +192,8 @@ type Pending = (usize, Vec<RectPoint>);
 
 /// The pending frame's points with the frame's pose as it stands now.
 fn adjusted(vo: &StereoOdometry, (index, points): Pending) -> Option<FramePoints> {
-    Some((points, vo.frame_pose(index)?))
+    let t_ns = vo.body_poses.get(index)?.t_ns;
+    Some((points, vo.frame_pose(index)?, t_ns))
 }
 
 /// The odometry on every prepared frame, each tracked frame's points sent to the map once the
@@ -213,8 +223,8 @@ fn track(
             let turn = vo
                 .levelling()
                 .map(|c| Isometry3::from_parts(nalgebra::Translation3::identity(), c));
-            for (points, pose) in waiting.drain(..) {
-                let sent = (points, turn.map_or(pose, |c| c * pose));
+            for (points, pose, t_ns) in waiting.drain(..) {
+                let sent = (points, turn.map_or(pose, |c| c * pose), t_ns);
                 if map_tx.send(sent).is_err() {
                     break 'frames;
                 }

@@ -7,9 +7,12 @@
 //!   once at the first;
 //! - `/trajectory` (`foxglove.PosesInFrame`): the body's path so far, at every keyframe and at
 //!   the last frame (the adjusted poses the run wrote, not the ones it had at that frame);
-//! - `/cloud` (`foxglove.PointCloud`): the fused cloud at the last frame, `x y z` float32;
+//! - `/cloud` (`foxglove.PointCloud`): the map as it grows, [`CLOUD_SNAPSHOTS`] times evenly
+//!   spread over the run (the points fused so far, not yet pruned), then the final cloud at
+//!   the last frame; `x y z` float32;
 //! - `/mesh` (`foxglove.SceneUpdate`): the mesh as one triangle list at the last frame;
-//! - `/camera/keyframe` (`foxglove.CompressedImage`): cam0's image (JPEG) at every keyframe;
+//! - `/camera/keyframe` (`foxglove.CompressedImage`): the reference camera's image (JPEG) at
+//!   every keyframe (cam0, or a monocular run's `--camera`);
 //! - `/status` (`reefmap.FrameStatus`, JSON): each frame's tracks, correspondences, inliers,
 //!   whether it was lost, its pose source and whether it is a keyframe.
 
@@ -37,6 +40,47 @@ pub struct VizReport {
     pub ms: f64,
 }
 
+/// Times the map is shown as it grows on `/cloud`, before the final cloud.
+pub const CLOUD_SNAPSHOTS: usize = 4;
+
+/// The map's points at a moment of the run: `(t_ns, positions in the world frame)`.
+pub(super) type CloudSnapshot = (i64, Vec<Vector3<f32>>);
+
+/// When the run takes its cloud snapshots: [`CLOUD_SNAPSHOTS`] times evenly spread between the
+/// first and the last frame (both left out).
+pub(super) struct SnapshotClock {
+    /// The times still to come, latest first.
+    due: Vec<i64>,
+}
+
+impl SnapshotClock {
+    pub fn new(frames: &[SyncedFrame]) -> Self {
+        let due = match (frames.first(), frames.last()) {
+            (Some(a), Some(b)) if b.t_ns > a.t_ns => {
+                let span = (b.t_ns - a.t_ns) as f64;
+                let n = CLOUD_SNAPSHOTS as f64 + 1.0;
+                (1..=CLOUD_SNAPSHOTS)
+                    .rev()
+                    .map(|k| a.t_ns + (span * k as f64 / n).round() as i64)
+                    .collect()
+            }
+            _ => Vec::new(),
+        };
+        Self { due }
+    }
+
+    /// Whether a snapshot is due at a frame stamped `t_ns` (frames in time order): true once
+    /// for every due time `t_ns` has reached (several passed at once are one snapshot).
+    pub fn due(&mut self, t_ns: i64) -> bool {
+        let mut passed = false;
+        while self.due.last().is_some_and(|&d| d <= t_ns) {
+            self.due.pop();
+            passed = true;
+        }
+        passed
+    }
+}
+
 /// What a run holds in memory for the files people look at (`viz.mcap`, `report.html`): no
 /// output is read back from disk.
 pub(super) struct Views<'a> {
@@ -44,8 +88,13 @@ pub(super) struct Views<'a> {
     pub statuses: &'a [FrameStatus],
     /// The map's points (`cloud.ply`), world frame.
     pub cloud: Option<&'a [Vector3<f32>]>,
+    /// The map as it grew, in time order.
+    pub snapshots: &'a [CloudSnapshot],
     /// The mesh (`mesh.ply`).
     pub mesh: Option<&'a crate::map::Mesh>,
+    /// The camera whose keyframe images are shown: the mode's reference (a monocular run's
+    /// `--camera`).
+    pub camera: usize,
 }
 
 const TIME: &str = r#"{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}}"#;
@@ -117,6 +166,26 @@ fn transform(t_ns: i64, parent: &str, child: &str, p: &Isometry3<f64>) -> Value 
     })
 }
 
+/// A `foxglove.PointCloud` of `points` (world frame, `x y z` float32) at `t_ns`.
+fn cloud_message(t_ns: i64, points: &[Vector3<f32>]) -> Value {
+    let mut data = Vec::with_capacity(points.len() * 12);
+    for p in points {
+        for c in [p.x, p.y, p.z] {
+            data.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    json!({
+        "timestamp": time(t_ns), "frame_id": "world", "pose": pose(&Isometry3::identity()),
+        "point_stride": 12,
+        "fields": [
+            {"name": "x", "offset": 0, "type": 7},
+            {"name": "y", "offset": 4, "type": 7},
+            {"name": "z", "offset": 8, "type": 7},
+        ],
+        "data": base64::engine::general_purpose::STANDARD.encode(&data),
+    })
+}
+
 struct Viz<W: std::io::Write + std::io::Seek> {
     writer: mcap::Writer<W>,
     channels: BTreeMap<&'static str, u16>,
@@ -162,13 +231,12 @@ impl<W: std::io::Write + std::io::Seek> Viz<W> {
     }
 }
 
-/// The keyframes' cam0 images as JPEG, decoded again from the recording (`frames` in the
-/// order of `statuses`).
-fn keyframe_jpeg(frame: &SyncedFrame) -> anyhow::Result<Vec<u8>> {
+/// A keyframe's image of `camera` as JPEG, decoded again from the recording.
+fn keyframe_jpeg(frame: &SyncedFrame, camera: usize) -> anyhow::Result<Vec<u8>> {
     let image = frame
         .images
-        .first()
-        .ok_or_else(|| anyhow::anyhow!("a frame without images"))?
+        .get(camera)
+        .ok_or_else(|| anyhow::anyhow!("a frame without camera {camera}'s image"))?
         .read()
         .map_err(|e| crate::error::bad_input(&e.path, &e.kind))?;
     let mut bytes = Vec::new();
@@ -267,8 +335,17 @@ fn write_to(
     let by_time: BTreeMap<i64, &SyncedFrame> = frames.iter().map(|f| (f.t_ns, f)).collect();
     let mut keyframe_images = 0;
     let last = body_poses.len() - 1;
+    let mut snapshots = views.snapshots.iter().peekable();
     for (i, p) in body_poses.iter().enumerate() {
         put_statuses(&mut viz, p.t_ns)?;
+        while let Some((t, points)) = snapshots.next_if(|(t, _)| *t <= p.t_ns) {
+            viz.put(
+                "/cloud",
+                "foxglove.PointCloud",
+                *t,
+                &cloud_message(*t, points),
+            )?;
+        }
         viz.put(
             "/tf",
             "foxglove.FrameTransform",
@@ -289,13 +366,13 @@ fn write_to(
             )?;
         }
         if keyframe && let Some(frame) = by_time.get(&p.t_ns) {
-            let jpeg = keyframe_jpeg(frame)?;
+            let jpeg = keyframe_jpeg(frame, views.camera)?;
             viz.put(
                 "/camera/keyframe",
                 "foxglove.CompressedImage",
                 p.t_ns,
                 &json!({
-                    "timestamp": time(p.t_ns), "frame_id": "cam0",
+                    "timestamp": time(p.t_ns), "frame_id": format!("cam{}", views.camera),
                     "data": base64::engine::general_purpose::STANDARD.encode(&jpeg),
                     "format": "jpeg",
                 }),
@@ -307,26 +384,11 @@ fn write_to(
     let t_end = body_poses[last].t_ns;
     let identity = pose(&Isometry3::identity());
     if let Some(cloud) = views.cloud {
-        let mut data = Vec::with_capacity(cloud.len() * 12);
-        for p in cloud {
-            for c in [p.x, p.y, p.z] {
-                data.extend_from_slice(&c.to_le_bytes());
-            }
-        }
         viz.put(
             "/cloud",
             "foxglove.PointCloud",
             t_end,
-            &json!({
-                "timestamp": time(t_end), "frame_id": "world", "pose": identity,
-                "point_stride": 12,
-                "fields": [
-                    {"name": "x", "offset": 0, "type": 7},
-                    {"name": "y", "offset": 4, "type": 7},
-                    {"name": "z", "offset": 8, "type": 7},
-                ],
-                "data": base64::engine::general_purpose::STANDARD.encode(&data),
-            }),
+            &cloud_message(t_end, cloud),
         )?;
     }
     if let Some(mesh) = views.mesh {

@@ -653,6 +653,26 @@ impl Octree {
     }
 
     /// The leaves sorted by key (Morton order).
+    /// The fused positions of the leaves fused from at least `min_count` points, in key order:
+    /// [`Self::points_at_level`]'s positions at the finest level without its normals,
+    /// colours or any pruning, for a cheap look at the map while it grows (`viz.mcap`'s cloud
+    /// snapshots).
+    pub fn preview_positions(&self, min_count: u32) -> Vec<Vector3<f32>> {
+        let depth = self.params.depth;
+        self.sorted_leaves()
+            .into_iter()
+            .filter(|(_, leaf)| leaf.count >= min_count)
+            .filter_map(|(key, leaf)| {
+                let d = leaf
+                    .info_matrix()
+                    .cholesky()?
+                    .solve(&Vector3::from(leaf.info_p));
+                let p = self.cell_center(morton_decode(key), depth) + d;
+                p.iter().all(|v| v.is_finite()).then(|| p.cast::<f32>())
+            })
+            .collect()
+    }
+
     fn sorted_leaves(&self) -> Vec<(u64, &Leaf)> {
         let mut v: Vec<(u64, &Leaf)> = self.leaves.iter().map(|(k, l)| (*k, l)).collect();
         v.sort_unstable_by_key(|(k, _)| *k);
@@ -1017,6 +1037,33 @@ mod tests {
         assert!(cloud[0].normal.z > 0.99);
         // Scalar colour weights 3/tr: 1/(2e-4+4e-4) vs 1/(2e-4+1e-4): white weighs 2/3.
         assert_eq!(cloud[0].color, [170, 170, 170]);
+    }
+
+    #[test]
+    fn preview_positions_are_the_finest_clouds_positions() {
+        let mut tree = Octree::new(OctreeParams::default()).unwrap();
+        let pts: Vec<MapPoint> = (0..40)
+            .map(|i| {
+                point(
+                    0.013 * f64::from(i % 7),
+                    0.021 * f64::from(i),
+                    0.004 * f64::from(i % 3),
+                    0.01,
+                )
+            })
+            .collect();
+        tree.insert(&pts, Vector3::new(0.0, 0.0, 1.0));
+        tree.insert(&pts[..10], Vector3::new(0.0, 0.1, 1.0));
+        let cloud = tree.points_at_level(tree.finest_level()).unwrap();
+        let positions: Vec<Vector3<f32>> = cloud.iter().map(|p| p.p_in_world).collect();
+        assert_eq!(tree.preview_positions(0), positions);
+        let twice: Vec<Vector3<f32>> = cloud
+            .iter()
+            .filter(|p| p.count >= 2)
+            .map(|p| p.p_in_world)
+            .collect();
+        assert!(!twice.is_empty() && twice.len() < positions.len());
+        assert_eq!(tree.preview_positions(2), twice);
     }
 
     #[test]

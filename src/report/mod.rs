@@ -55,6 +55,18 @@ use html::Section;
 use plots::TimeAxis;
 use truth::TruthComparison;
 
+/// The pieces of this page that other pages reuse so that they look like it (the comparison's
+/// page, [`crate::compare`]): the skeleton and its helpers, the charts' fonts, colours and
+/// helpers, the number format.
+pub(crate) mod parts {
+    pub(crate) use super::html::{Section, css_rgb, escape, figure, note, page};
+    pub(crate) use super::plots::{
+        Area, DESC_FONT, GREEN, GREY, GRID, LABEL_FONT, LEGEND_H, ORANGE, PURPLE, RED_, Swatch,
+        draw_error, draw_legend, finite_bounds, series_lines, thin_min_max, tick_label,
+    };
+    pub(crate) use super::summary::format_number;
+}
+
 /// Everything a report shows, borrowed from the run.
 #[derive(Debug, Clone)]
 pub struct ReportInput<'a> {

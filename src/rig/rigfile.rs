@@ -253,6 +253,22 @@ impl Rig {
         Ok(Self { file, calib })
     }
 
+    /// The folders of an EuRoC/ASL recording of this rig: its cameras' in its order, its
+    /// IMU's (or orientation sensor's).
+    pub fn folder_names(&self) -> crate::io::euroc::FolderNames {
+        let mut names = crate::io::euroc::FolderNames {
+            cameras: self.file.cameras.iter().map(|c| c.folder.clone()).collect(),
+            named_by: format!("rig {}", self.file.name),
+            ..crate::io::euroc::FolderNames::default()
+        };
+        match &self.file.imu {
+            Some(imu) if imu.kind == ImuKind::GyroAccel => names.imu = imu.folder.clone(),
+            Some(imu) => names.orientation = imu.folder.clone(),
+            None => {}
+        }
+        names
+    }
+
     /// The mode to process in: the rig's default, else what the cameras allow.
     pub fn default_mode(&self) -> Mode {
         self.file

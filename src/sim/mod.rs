@@ -773,13 +773,17 @@ pub fn simulate(
 
 /// Turn the EuRoC folder written in `dir` into `dir/dive.mcap` (and remove `dir/mav0`).
 fn as_bag(rig: &Rig, dir: &Path) -> Result<(), SimError> {
-    let rec = crate::io::euroc::read_euroc(dir, &crate::io::euroc::ReadOptions::default())?;
-    crate::io::bag::write_bag(
-        &rec,
-        &rig.calib,
-        &dir.join(DIVE_BAG),
-        crate::io::bag::BagWriteOptions::default(),
+    let rec = crate::io::euroc::read_euroc_named(
+        dir,
+        &crate::io::euroc::ReadOptions::default(),
+        &rig.folder_names(),
     )?;
+    let options = crate::io::bag::BagWriteOptions {
+        camera_topics: rig.file.cameras.iter().map(|c| c.topic.clone()).collect(),
+        imu_topic: rig.file.imu.as_ref().map(|i| i.topic.clone()),
+        ..crate::io::bag::BagWriteOptions::default()
+    };
+    crate::io::bag::write_bag(&rec, &rig.calib, &dir.join(DIVE_BAG), options)?;
     let mav0 = dir.join("mav0");
     std::fs::remove_dir_all(&mav0).map_err(io_err(&mav0))
 }

@@ -9,9 +9,10 @@
 //! through the file and starts again only when asked for an earlier message. A bag is never
 //! held in memory whole. CDR is read in either byte order.
 //!
-//! Topics: the cameras are `--camera-topics` when given, else every image topic named
-//! `/camN/...` (`sensor_msgs/msg/Image` or `CompressedImage`) by N, else the bag's one image
-//! topic; the IMU is `--imu-topic`, else `/imu0`, else the one `sensor_msgs/msg/Imu` topic;
+//! Topics: the cameras are `--camera-topics` (or a rig file's topics) when given, else every
+//! image topic named `/camN/...` (`sensor_msgs/msg/Image` or `CompressedImage`) by N, else the
+//! bag's one image topic; the IMU is `--imu-topic` (or the rig's), else `/imu0`, else the one
+//! `sensor_msgs/msg/Imu` topic;
 //! the ground truth is `--gt-topic`, else `/gt/pose` (`geometry_msgs/msg/PoseStamped`, the
 //! body's pose in the world). Each camera's image stamps are its header stamps; cameras are
 //! synchronised by stamp as in an EuRoC folder.
@@ -58,6 +59,13 @@ pub struct BagTopics {
     pub cameras: Vec<String>,
     pub imu: Option<String>,
     pub ground_truth: Option<String>,
+    /// Who named `cameras`, for errors (`None`: `--camera-topics`; e.g. `rig aquasensor-v1`).
+    pub cameras_named_by: Option<String>,
+    /// Who named `imu`, for errors (`None`: `--imu-topic`).
+    pub imu_named_by: Option<String>,
+    /// When no convention names the cameras, take every image topic in name order rather
+    /// than refuse (`inspect`, which lists what a bag holds and processes nothing).
+    pub every_image_topic: bool,
 }
 
 /// A bag read as a recording.
@@ -403,7 +411,10 @@ pub fn read_bag(input: &Path, topics: &BagTopics, medium: Medium) -> Result<Bag,
         Some(t) => {
             return Err(bag_error(
                 input,
-                format!("--imu-topic {t}: no sensor_msgs/msg/Imu messages on that topic"),
+                format!(
+                    "{} {t}: no sensor_msgs/msg/Imu messages on that topic",
+                    topics.imu_named_by.as_deref().unwrap_or("--imu-topic")
+                ),
             ));
         }
         None if imu_msgs.contains_key(DEFAULT_IMU_TOPIC) => Some(DEFAULT_IMU_TOPIC.to_string()),
@@ -495,7 +506,11 @@ fn choose_cameras(
                 return Err(bag_error(
                     input,
                     format!(
-                        "--camera-topics: no image messages on {t} (image topics: {})",
+                        "{}: no image messages on {t} (image topics: {})",
+                        topics
+                            .cameras_named_by
+                            .as_deref()
+                            .unwrap_or("--camera-topics"),
                         list(image_topics)
                     ),
                 ));
@@ -519,10 +534,11 @@ fn choose_cameras(
     match image_topics {
         [] => Ok(Vec::new()),
         [one] => Ok(vec![(*one).clone()]),
+        many if topics.every_image_topic => Ok(many.iter().map(|t| (*t).clone()).collect()),
         many => Err(bag_error(
             input,
             format!(
-                "image topics {} are not named /camN/...: name the cameras in order with --camera-topics",
+                "image topics {} are not named /camN/...: name the cameras in order with --camera-topics, or give the --rig that names them",
                 list(many)
             ),
         )),
@@ -609,7 +625,7 @@ fn report(topic: &str, t: &Tally) -> TopicReport {
 }
 
 /// `camera_info` beside an image topic: `/a/image_raw[/compressed]` -> `/a/camera_info`.
-fn info_topic(image_topic: &str) -> String {
+pub(crate) fn info_topic(image_topic: &str) -> String {
     let trimmed = image_topic
         .strip_suffix("/compressed")
         .unwrap_or(image_topic);

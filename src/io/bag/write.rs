@@ -14,7 +14,7 @@ use crate::io::euroc::{EurocError, EurocRecording};
 use crate::rig::Calibration;
 
 /// How [`write_bag`] writes.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct BagWriteOptions {
     /// Chunk compression (`None`: stored).
     pub compression: Option<mcap::Compression>,
@@ -22,6 +22,12 @@ pub struct BagWriteOptions {
     pub chunked: bool,
     /// Images as `sensor_msgs/msg/CompressedImage` PNG instead of raw `Image`.
     pub png: bool,
+    /// The cameras' image topics, cam0 first (a rig file's; `/compressed` is added for PNG,
+    /// and each `camera_info` goes beside its image topic). Empty, or a camera beyond the
+    /// list: `/camN/image_raw`.
+    pub camera_topics: Vec<String>,
+    /// The IMU's topic (`None`: `/imu0`).
+    pub imu_topic: Option<String>,
 }
 
 impl Default for BagWriteOptions {
@@ -30,6 +36,8 @@ impl Default for BagWriteOptions {
             compression: Some(mcap::Compression::Zstd),
             chunked: true,
             png: false,
+            camera_topics: Vec::new(),
+            imu_topic: None,
         }
     }
 }
@@ -156,21 +164,30 @@ fn write_to<W: Write + Seek>(
     let n_cams = rec.cameras.len().min(calib.cameras.len());
     let mut cam_channels = Vec::with_capacity(n_cams);
     for k in 0..n_cams {
+        let raw = options
+            .camera_topics
+            .get(k)
+            .cloned()
+            .unwrap_or_else(|| format!("/cam{k}/image_raw"));
         let topic = if options.png {
-            format!("/cam{k}/image_raw/compressed")
+            format!("{raw}/compressed")
         } else {
-            format!("/cam{k}/image_raw")
+            raw
         };
         let image = channel(&mut w, &topic, image_type).map_err(err)?;
-        let info =
-            channel(&mut w, &format!("/cam{k}/camera_info"), msgs::CAMERA_INFO).map_err(err)?;
+        let info = channel(&mut w, &super::info_topic(&topic), msgs::CAMERA_INFO).map_err(err)?;
         cam_channels.push((image, info));
     }
     let imu = match (&rec.imu, &calib.imu) {
         (Some(s), Some(c)) if !s.samples.is_empty() => Some((
             s,
             c,
-            channel(&mut w, DEFAULT_IMU_TOPIC, msgs::IMU).map_err(err)?,
+            channel(
+                &mut w,
+                options.imu_topic.as_deref().unwrap_or(DEFAULT_IMU_TOPIC),
+                msgs::IMU,
+            )
+            .map_err(err)?,
         )),
         _ => None,
     };

@@ -59,7 +59,7 @@ use crate::rig::euroc_yaml::EurocYamlError;
 use crate::rig::{CalibratedCamera, Calibration, ImuCalibration, Medium};
 
 pub use self::image::{ImageInfo, PixelEncoding, probe_image, read_image};
-pub use self::read::read_euroc;
+pub use self::read::{read_euroc, read_euroc_named};
 pub use self::sync::{DEFAULT_SYNC_TOLERANCE_NS, Frame, Frames, SyncedFrame, synchronise};
 
 /// Folder names of the ground truth, in order of preference.
@@ -80,6 +80,32 @@ impl Default for ReadOptions {
     fn default() -> Self {
         Self {
             medium: Medium::Air,
+        }
+    }
+}
+
+/// Which folders of `mav0/` hold which stream, when a rig file names them (`rigs/*.toml`);
+/// the default is the convention: every image folder a camera (`cam0`, `cam1`, ... in numeric
+/// order, then others by name), `imu0/` and `orient0/`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FolderNames {
+    /// The camera folders, the reference camera first; empty: every image folder.
+    pub cameras: Vec<String>,
+    /// The 6-DOF IMU's folder.
+    pub imu: String,
+    /// The 3-DOF orientation sensor's folder.
+    pub orientation: String,
+    /// Who named the folders, for errors (e.g. `rig aquasensor-v1`).
+    pub named_by: String,
+}
+
+impl Default for FolderNames {
+    fn default() -> Self {
+        Self {
+            cameras: Vec::new(),
+            imu: IMU_FOLDER.into(),
+            orientation: ORIENTATION_FOLDER.into(),
+            named_by: "convention".into(),
         }
     }
 }
@@ -306,6 +332,13 @@ pub enum EurocErrorKind {
     },
     #[error("unsupported pixel format {color} (supported: mono8, mono16, rgb8, rgba8)")]
     UnsupportedPixels { color: String },
+    /// A camera folder the rig file names is not in the recording.
+    #[error("no camera folder {folder}/, which {by} names (camera folders: {found})")]
+    MissingCamera {
+        folder: String,
+        by: String,
+        found: String,
+    },
     /// A ROS 2 bag's problem (see [`crate::io::bag`]).
     #[error("{problem}")]
     Bag { problem: String },

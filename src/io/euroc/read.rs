@@ -8,9 +8,9 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
 use super::csv::rows;
 use super::{
-    CameraStream, EurocError, EurocErrorKind, EurocRecording, GROUND_TRUTH_FOLDERS,
-    GroundTruthState, GroundTruthStream, IMU_FOLDER, ImageEntry, ImageSource, ImuSample, ImuStream,
-    ORIENTATION_FOLDER, OrientationSample, OrientationStream, ReadOptions,
+    CameraStream, EurocError, EurocErrorKind, EurocRecording, FolderNames, GROUND_TRUTH_FOLDERS,
+    GroundTruthState, GroundTruthStream, ImageEntry, ImageSource, ImuSample, ImuStream,
+    OrientationSample, OrientationStream, ReadOptions,
 };
 use crate::rig::euroc_yaml::{SensorYaml, read_sensor_yaml};
 use crate::rig::{CalibratedCamera, Calibration, ImuCalibration, ImuKind};
@@ -41,6 +41,20 @@ const QUATERNION_NORM_TOLERANCE: f64 = 1e-2;
 /// # Ok::<(), reefmap::io::euroc::EurocError>(())
 /// ```
 pub fn read_euroc(input: &Path, options: &ReadOptions) -> Result<EurocRecording, EurocError> {
+    read_euroc_named(input, options, &FolderNames::default())
+}
+
+/// [`read_euroc`] with the streams in the folders `names` gives (a rig file's): only the
+/// named camera folders, in that order, and the IMU and orientation sensor in their folders.
+///
+/// # Errors
+/// As [`read_euroc`], and [`EurocErrorKind::MissingCamera`] for a named camera folder that is
+/// not there.
+pub fn read_euroc_named(
+    input: &Path,
+    options: &ReadOptions,
+    names: &FolderNames,
+) -> Result<EurocRecording, EurocError> {
     let meta = std::fs::metadata(input).map_err(|e| EurocError::io(input, e))?;
     if !meta.is_dir() {
         return Err(EurocError::new(input, EurocErrorKind::NotAFolder));
@@ -64,21 +78,46 @@ pub fn read_euroc(input: &Path, options: &ReadOptions) -> Result<EurocRecording,
     let mut imu = None;
     let mut orientation = None;
     let mut ground_truth: Option<(usize, GroundTruthStream)> = None;
+    let mut image_folders = Vec::new();
     for folder in folders {
         let name = folder.name.as_str();
-        if name == IMU_FOLDER {
+        if name == names.imu {
             imu = Some(read_imu(&folder)?);
-        } else if name == ORIENTATION_FOLDER {
+        } else if name == names.orientation {
             orientation = Some(read_orientation(&folder)?);
         } else if let Some(rank) = GROUND_TRUTH_FOLDERS.iter().position(|g| *g == name) {
             if ground_truth.as_ref().is_none_or(|(r, _)| rank < *r) {
                 ground_truth = Some((rank, read_ground_truth(&folder)?));
             }
         } else if folder.has_images {
-            cameras.push(read_camera(&folder)?);
+            image_folders.push(folder);
         }
     }
-    cameras.sort_by_key(|c| camera_order(&c.name));
+    if names.cameras.is_empty() {
+        for folder in &image_folders {
+            cameras.push(read_camera(folder)?);
+        }
+        cameras.sort_by_key(|c| camera_order(&c.name));
+    } else {
+        for wanted in &names.cameras {
+            let Some(folder) = image_folders.iter().find(|f| &f.name == wanted) else {
+                let found: Vec<&str> = image_folders.iter().map(|f| f.name.as_str()).collect();
+                return Err(EurocError::new(
+                    &root,
+                    EurocErrorKind::MissingCamera {
+                        folder: wanted.clone(),
+                        by: names.named_by.clone(),
+                        found: if found.is_empty() {
+                            "none".into()
+                        } else {
+                            found.join(", ")
+                        },
+                    },
+                ));
+            };
+            cameras.push(read_camera(folder)?);
+        }
+    }
 
     let calibration = if !cameras.is_empty() && cameras.iter().all(|c| c.calibration.is_some()) {
         let imu_calibration = imu
