@@ -11,6 +11,7 @@
 //! named by the frames it maps (`world_from_cam` maps camera coordinates into the world);
 //! pixel centres are at integer coordinates (OpenCV's convention).
 
+pub mod calibrate;
 pub mod cli;
 pub mod compare;
 pub mod enhance;

@@ -46,6 +46,7 @@ impl Args {
             markers: None,
             imu_bias_scale: 1.0,
             format: crate::sim::DiveFormat::Euroc,
+            board_views: None,
             quiet: self.quiet,
             json: self.json,
         }

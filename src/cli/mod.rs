@@ -4,6 +4,7 @@
 //! the problem), 1 on internal failure. A subcommand marks an error as bad input by wrapping it
 //! with [`bad_input`] (the contract lives in [`crate::error`]); everything else is an internal failure.
 
+pub mod calibrate;
 pub mod compare;
 pub mod demo;
 pub mod enhance;
@@ -42,6 +43,8 @@ pub enum Command {
     Compare(compare::Args),
     /// One disparity map of the first image of a pair (PFM or 16-bit PNG).
     Stereo(stereo::Args),
+    /// Calibrate a camera, a stereo pair or an L-shaped triple from chessboard views.
+    Calibrate(calibrate::Args),
     /// Tell what a recording holds: streams, counts, rates, image sizes and encodings, gaps.
     Inspect(inspect::Args),
     /// ATE and RPE of a trajectory against ground truth (TUM, EuRoC csv or KITTI), as evo.
@@ -67,6 +70,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Simulate(args) => args.run(),
         Command::Inspect(args) => args.run(),
         Command::Stereo(args) => args.run(),
+        Command::Calibrate(args) => args.run(),
         Command::Process(args) => args.run(),
         Command::Compare(args) => args.run(),
         Command::Demo(args) => args.run(),

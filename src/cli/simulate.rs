@@ -70,6 +70,13 @@ pub struct Args {
     /// beside it either way.
     #[arg(long, value_enum, default_value_t = DiveFormat::Euroc)]
     pub format: DiveFormat,
+    /// Instead of a dive, N chessboard captures by every camera of the rig, for `reefmap
+    /// calibrate`: a 9x6 board (inner corners) of 5 cm squares held 0.6-1.1 m in front of the
+    /// rig, tilted, some cut by a border; in air with `--water clear`, in turbid water with lamp
+    /// falloff, blur and noise with `--water turbid`. Writes `DIR/board/camK/NNN.png` and the
+    /// true calibration `DIR/board/truth.yaml`.
+    #[arg(long, value_name = "N")]
+    pub board_views: Option<usize>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -88,6 +95,9 @@ pub fn rig_error(rig: &str, err: RigError) -> anyhow::Error {
 
 impl Args {
     pub fn run(&self) -> anyhow::Result<()> {
+        if let Some(n) = self.board_views {
+            return self.boards(n);
+        }
         let report = self.render(super::progress::visible(self.quiet, self.json))?;
         if self.json {
             println!("{}", serde_json::to_string(&report)?);
@@ -104,6 +114,73 @@ impl Args {
                 d.path_length_m,
                 report.render_s,
                 report.wall_s
+            );
+        }
+        Ok(())
+    }
+
+    /// `--board-views N`: the board captures and their truth.
+    fn boards(&self, n: usize) -> anyhow::Result<()> {
+        use crate::sim::board::{Board, BoardLook, board_capture};
+        let rig = Rig::load(&self.rig).map_err(|e| rig_error(&self.rig, e))?;
+        if n == 0 {
+            return Err(bad_argument("--board-views 0: at least 1"));
+        }
+        let board = Board {
+            cols: 9,
+            rows: 6,
+            square_m: 0.05,
+        };
+        let look = match self.water {
+            crate::sim::WaterKind::Clear => BoardLook {
+                seed: self.seed,
+                ..BoardLook::default()
+            },
+            crate::sim::WaterKind::Turbid => BoardLook::underwater(self.seed),
+        };
+        let dir = self.out.join("board");
+        let bar = super::progress::bar(
+            super::progress::visible(self.quiet, self.json),
+            "rendering",
+            "captures",
+        );
+        bar.set_length(n as u64);
+        let mut written = 0;
+        for i in 0..n {
+            // One capture at a time (each is several images).
+            let capture = board_capture(&rig.calib, &board, i, &look, self.seed)
+                .ok_or_else(|| anyhow::anyhow!("the rig has no cameras"))?;
+            for (k, image) in capture.images.iter().enumerate() {
+                let folder = dir.join(format!("cam{k}"));
+                std::fs::create_dir_all(&folder).map_err(|e| bad_input(&folder, e))?;
+                let path = folder.join(format!("{i:03}.png"));
+                let mut bytes = Vec::new();
+                image
+                    .write_to(
+                        &mut std::io::Cursor::new(&mut bytes),
+                        image::ImageFormat::Png,
+                    )
+                    .map_err(|e| bad_input(&path, e))?;
+                crate::io::atomic::write_bytes_atomic(&path, &bytes)
+                    .map_err(|e| bad_input(&path, e))?;
+                written += 1;
+            }
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let truth = dir.join("truth.yaml");
+        crate::io::atomic::write_bytes_atomic(&truth, rig.calib.to_yaml_string().as_bytes())
+            .map_err(|e| bad_input(&truth, e))?;
+        if self.json {
+            println!(
+                "{}",
+                serde_json::json!({"captures": n, "images": written, "board": "9x6", "square_m": board.square_m, "dir": dir, "truth": truth})
+            );
+        } else if !self.quiet {
+            println!(
+                "wrote {n} board captures ({written} images, 9x6 inner corners of 0.05 m) to {}; the true calibration is {}",
+                dir.display(),
+                truth.display()
             );
         }
         Ok(())

@@ -46,6 +46,7 @@
 //! must be more than [`MIN_MARKER_DISTANCE_M`] and at most [`max_marker_distance_m`], 70 % of
 //! cam0's horizontal footprint at the diving altitude.
 
+pub mod board;
 pub mod fauna;
 pub mod imu;
 pub mod motion;
